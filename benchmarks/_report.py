@@ -1,0 +1,37 @@
+"""Write one benchmark's section of docs/benchmarks.md (between its own markers)."""
+
+from __future__ import annotations
+
+import os
+import platform
+import re
+from datetime import date
+from pathlib import Path
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
+HEADER = """# Benchmarks
+
+Measured by the scripts in `benchmarks/`, each run with one command (given in its section);
+peers are measured in the same run on the same machine. Single-threaded BLAS
+(`OMP_NUM_THREADS=1`, `OPENBLAS_NUM_THREADS=1`) unless a section says otherwise. The test suite
+never asserts a wall-clock time; these figures are the speed record.
+"""
+
+
+def single_thread() -> None:
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
+
+
+def machine() -> str:
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def write_section(name: str, body: str) -> None:
+    DOC.parent.mkdir(exist_ok=True)
+    text = DOC.read_text() if DOC.exists() else HEADER
+    section = f"<!-- {name} -->\n{body.strip()}\n\n_{date.today().isoformat()}, {machine()}_\n<!-- /{name} -->"
+    pattern = re.compile(rf"<!-- {name} -->.*?<!-- /{name} -->", re.S)
+    text = pattern.sub(section, text) if pattern.search(text) else text.rstrip() + "\n\n" + section + "\n"
+    DOC.write_text(text)
+    print(body)

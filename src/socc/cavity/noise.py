@@ -1,0 +1,28 @@
+"""Fast measurement noise: 16-bit quantiles of the standard normal distribution.
+
+Drawing normal numbers costs about 13 ns each with numpy's Generator, which alone would
+take half of the simulator's time budget (three channels x 32 cavities x 1820 samples per
+pulse). Measurement noise is instead drawn as ``Phi^-1((i + 1/2) / 65536)`` with ``i``
+uniform on 16 bits taken from the Generator's raw output: a normal distribution
+quantised to 65536 levels and cut at +/-4.3 sigma, indistinguishable from a Gaussian
+for ADC noise (which is itself quantised) and about ten times cheaper.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import ndtri
+
+__all__ = ["gaussian_noise"]
+
+_LEVELS = 1 << 16
+_TABLE = ndtri((np.arange(_LEVELS) + 0.5) / _LEVELS)
+_TABLE /= _TABLE.std()  # unit variance exactly
+
+
+def gaussian_noise(rng: np.random.Generator, shape) -> np.ndarray:
+    """Standard-normal noise of ``shape`` (float64) drawn from ``rng``'s bit generator."""
+    size = int(np.prod(shape))
+    raw = rng.bit_generator.random_raw((size + 3) // 4)
+    index = np.asarray(raw, dtype=np.uint64).view(np.uint16)[:size]
+    return _TABLE[index].reshape(shape)

@@ -1,0 +1,377 @@
+"""Pulse archives: HDF5 files following the contract `docs/archive.md` (format version 1).
+
+The writer appends and flushes pulse by pulse (or chunk by chunk), so a recorder that is
+killed leaves a file readable up to its last flush: after every flush it records the
+number of complete pulses in the root attribute ``committed_pulses`` (an addition to the
+contract that readers ignoring it lose nothing by). The reader accepts every file that
+follows the contract and refuses anything else with one line naming the first problem.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..errors import ArchiveFormatError
+from ..pulses import PulseBatch
+from ..truth import Truth
+
+__all__ = ["ArchiveWriter", "ArchiveInfo", "Truth", "open_archive", "read_archive", "iter_archive", "archive_info"]
+
+FORMAT = "socc-pulse-archive"
+VERSION = 1
+_WAVEFORMS = ("probe", "forward", "reflected")
+_TRUTH_PER_PULSE = ("label", "q0_min", "half_bandwidth_hz", "detuning_hz")
+
+
+class ArchiveWriter:
+    """Write a pulse archive, appending and flushing batch by batch.
+
+    Parameters
+    ----------
+    path : str or Path
+    cavities : sequence of str
+    n_samples : int
+    sample_rate_hz, f0_hz : float
+    station : str, optional
+    dtype : numpy dtype, complex64 or complex128
+    truth : bool
+        Create the `/truth` group (simulated archives); needs ``quench_limit``.
+    quench_limit : array_like, shape (n_cavities,), MV/m
+    overwrite : bool
+        Replace an existing file; otherwise an existing file is an error.
+    chunk_pulses : int
+        Pulses per HDF5 chunk (1 to 64, the sample axis is never split).
+    compression : str, optional
+        ``"gzip"``, or ``"blosc"`` (needs hdf5plugin).
+
+    Examples
+    --------
+    >>> with ArchiveWriter("run.h5", ["C1"], 1820) as writer:   # doctest: +SKIP
+    ...     writer.append(batch)
+    """
+
+    def __init__(self, path, cavities, n_samples, *, sample_rate_hz=1e6, f0_hz=1.3e9, station=None,
+                 dtype=np.complex64, truth=False, quench_limit=None, overwrite=False, chunk_pulses=16,
+                 compression=None):
+        self.path = Path(path)
+        if self.path.exists() and not overwrite:
+            raise FileExistsError(f"{self.path} exists; pass overwrite=True (--overwrite) to replace it")
+        dtype = np.dtype(dtype)
+        if dtype not in (np.complex64, np.complex128):
+            raise ValueError(f"dtype must be complex64 or complex128, got {dtype}")
+        if not 1 <= chunk_pulses <= 64:
+            raise ValueError(f"chunk_pulses must be in 1..64, got {chunk_pulses}")
+        self.cavities = tuple(str(c) for c in cavities)
+        self.n_samples = int(n_samples)
+        self._truth = bool(truth)
+        if self._truth and quench_limit is None:
+            raise ValueError("a truth group needs quench_limit")
+        options = _compression(compression)
+        self._file = h5py.File(self.path, "w")
+        f = self._file
+        f.attrs["format"] = FORMAT
+        f.attrs["version"] = np.int64(VERSION)
+        f.attrs["sample_rate_hz"] = float(sample_rate_hz)
+        f.attrs["f0_hz"] = float(f0_hz)
+        f.attrs["cavities"] = np.array(self.cavities, dtype=h5py.string_dtype())
+        if station is not None:
+            f.attrs["station"] = str(station)
+        f.attrs["committed_pulses"] = np.int64(0)
+        n_cav = len(self.cavities)
+        wave = dict(shape=(0, n_cav, self.n_samples), maxshape=(None, n_cav, self.n_samples),
+                    chunks=(chunk_pulses, n_cav, self.n_samples), dtype=dtype, **options)
+        for name in _WAVEFORMS:
+            f.create_dataset(name, **wave)
+        f.create_dataset("pulse_id", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(1024,))
+        f.create_dataset("timestamp", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(1024,))
+        f.create_dataset("setpoint", shape=(0, n_cav), maxshape=(None, n_cav), dtype=np.float64,
+                         chunks=(256, n_cav))
+        if self._truth:
+            g = f.create_group("truth")
+            per_pulse = dict(shape=(0, n_cav), maxshape=(None, n_cav), chunks=(256, n_cav))
+            g.create_dataset("label", dtype=np.int8, **per_pulse)
+            for name in ("q0_min", "half_bandwidth_hz", "detuning_hz"):
+                g.create_dataset(name, dtype=np.float64, **per_pulse)
+            g.create_dataset("fault", dtype=h5py.string_dtype(), **per_pulse)
+            g.create_dataset("quench_limit", data=np.asarray(quench_limit, float).reshape(n_cav))
+        f.flush()
+        self.n_pulses = 0
+        self._last_id = None
+
+    def append(self, batch: PulseBatch, truth=None) -> None:
+        """Append the pulses of ``batch`` (and their truth) and flush to disk."""
+        if self._file is None:
+            raise ValueError(f"{self.path} is closed")
+        if batch.cavities != self.cavities or batch.n_samples != self.n_samples:
+            raise ValueError(
+                f"batch of cavities {batch.cavities} x {batch.n_samples} samples does not fit the archive "
+                f"({self.cavities} x {self.n_samples})"
+            )
+        if self._last_id is not None and batch.n_pulses and batch.pulse_id[0] <= self._last_id:
+            raise ValueError(f"pulse_id {batch.pulse_id[0]} does not follow the last one written ({self._last_id})")
+        if self._truth and truth is None:
+            raise ValueError("this archive has a truth group: append(batch, truth) needs the truth")
+        f, start, stop = self._file, self.n_pulses, self.n_pulses + batch.n_pulses
+        reflected = batch.reflected if batch.reflected is not None else batch.probe - batch.forward
+        for name, data in (("probe", batch.probe), ("forward", batch.forward), ("reflected", reflected)):
+            f[name].resize(stop, axis=0)
+            f[name][start:stop] = data
+        setpoint = batch.setpoint_per_cavity()
+        if setpoint is None:
+            setpoint = np.full((batch.n_pulses, batch.n_cavities), np.nan)
+        for name, data in (("pulse_id", batch.pulse_id), ("timestamp", batch.timestamp), ("setpoint", setpoint)):
+            f[name].resize(stop, axis=0)
+            f[name][start:stop] = data
+        if self._truth:
+            g = f["truth"]
+            for name in _TRUTH_PER_PULSE:
+                g[name].resize(stop, axis=0)
+                g[name][start:stop] = getattr(truth, name)
+            fault = truth.fault if truth.fault is not None else np.full(truth.label.shape, "")
+            g["fault"].resize(stop, axis=0)
+            g["fault"][start:stop] = np.asarray(fault, dtype=object)
+        self.n_pulses = stop
+        if batch.n_pulses:
+            self._last_id = int(batch.pulse_id[-1])
+        f.flush()
+        f.attrs["committed_pulses"] = np.int64(stop)
+        f.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _compression(name):
+    if name is None:
+        return {}
+    if name == "gzip":
+        return {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+    if name == "blosc":
+        try:
+            import hdf5plugin
+        except ImportError:
+            raise ImportError("Blosc compression needs hdf5plugin: pip install hdf5plugin") from None
+        return dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
+    raise ValueError(f"compression must be None, 'gzip' or 'blosc', got {name!r}")
+
+
+# -- reading ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ArchiveInfo:
+    """What an archive holds (without reading the waveforms)."""
+
+    path: Path
+    n_pulses: int
+    n_cavities: int
+    n_samples: int
+    sample_rate_hz: float
+    f0_hz: float
+    cavities: tuple[str, ...]
+    station: str | None
+    dtype: str
+    has_reflected: bool
+    has_setpoint: bool
+    has_truth: bool
+    first_pulse_id: int | None
+    last_pulse_id: int | None
+
+
+class _Archive:
+    """An open, validated archive (use :func:`open_archive`)."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise ArchiveFormatError(f"{self.path}: no such file")
+        try:
+            self.file = h5py.File(self.path, "r")
+        except OSError as error:
+            self.file = None
+            raise ArchiveFormatError(f"{self.path}: not a readable HDF5 file ({_short(error)})") from None
+        try:
+            self.info = self._validate()
+        except ArchiveFormatError:
+            self.close()
+            raise
+        except (OSError, KeyError, ValueError, TypeError) as error:
+            self.close()
+            raise ArchiveFormatError(f"{self.path}: unreadable archive ({_short(error)})") from None
+
+    def _fail(self, message):
+        raise ArchiveFormatError(f"{self.path}: {message}")
+
+    def _validate(self) -> ArchiveInfo:
+        f = self.file
+        attrs = f.attrs
+        fmt = _text(attrs.get("format"))
+        if fmt != FORMAT:
+            self._fail(f"root attribute 'format' is {fmt!r}, expected {FORMAT!r}")
+        version = attrs.get("version")
+        if version is None or np.ndim(version) != 0 or int(version) != VERSION:
+            self._fail(f"root attribute 'version' is {version!r}, expected {VERSION}")
+        for name in ("sample_rate_hz", "f0_hz"):
+            value = attrs.get(name)
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                self._fail(f"root attribute {name!r} is missing or not a number ({value!r})")
+            if not np.isfinite(value) or value <= 0:
+                self._fail(f"root attribute {name!r} must be positive, got {value}")
+        if "cavities" not in attrs:
+            self._fail("root attribute 'cavities' is missing")
+        cavities = tuple(_text(c) for c in np.atleast_1d(attrs["cavities"]))
+        for name in ("probe", "forward"):
+            if name not in f or not isinstance(f[name], h5py.Dataset):
+                self._fail(f"dataset {name!r} is missing")
+        probe = f["probe"]
+        if probe.dtype not in (np.complex64, np.complex128):
+            self._fail(f"dataset 'probe' has dtype {probe.dtype}, expected complex64 or complex128")
+        if probe.ndim != 3:
+            self._fail(f"dataset 'probe' has shape {probe.shape}, expected (n_pulses, n_cavities, n_samples)")
+        n_pulses, n_cav, n_samples = probe.shape
+        if n_cav != len(cavities):
+            self._fail(f"'cavities' names {len(cavities)} cavities but 'probe' has {n_cav}")
+        if len(set(cavities)) != len(cavities):
+            self._fail(f"cavity names are not unique: {list(cavities)}")
+        committed = attrs.get("committed_pulses")
+        if committed is not None:
+            n_pulses = min(n_pulses, int(committed))
+        for name in ("forward", "reflected"):
+            if name not in f:
+                continue
+            data = f[name]
+            if data.dtype not in (np.complex64, np.complex128):
+                self._fail(f"dataset {name!r} has dtype {data.dtype}, expected complex64 or complex128")
+            if data.ndim != 3 or data.shape[1:] != (n_cav, n_samples) or data.shape[0] < n_pulses:
+                self._fail(f"dataset {name!r} has shape {data.shape}, expected {probe.shape} like 'probe'")
+        for name in ("pulse_id", "timestamp"):
+            if name not in f:
+                self._fail(f"dataset {name!r} is missing")
+            if f[name].ndim != 1 or f[name].shape[0] < n_pulses:
+                self._fail(f"dataset {name!r} has shape {f[name].shape}, expected ({n_pulses},)")
+        if f["pulse_id"].dtype.kind not in "iu":
+            self._fail(f"dataset 'pulse_id' has dtype {f['pulse_id'].dtype}, expected int64")
+        if f["timestamp"].dtype.kind != "f":
+            self._fail(f"dataset 'timestamp' has dtype {f['timestamp'].dtype}, expected float64")
+        if committed is None and (f["pulse_id"].shape[0] != n_pulses or f["timestamp"].shape[0] != n_pulses):
+            self._fail(f"datasets 'pulse_id'/'timestamp' have {f['pulse_id'].shape[0]} pulses, 'probe' {n_pulses}")
+        ids = f["pulse_id"][:n_pulses]
+        steps = np.diff(ids)
+        if np.any(steps <= 0):
+            bad = int(np.argmax(steps <= 0))
+            what = "repeated" if steps[bad] == 0 else "decreasing"
+            self._fail(f"pulse_id is not strictly increasing: {what} id {ids[bad + 1]} at pulse {bad + 1}")
+        if "setpoint" in f:
+            sp = f["setpoint"]
+            if sp.dtype.kind != "f" or sp.shape[1:] not in ((), (n_cav,)) or sp.shape[0] < n_pulses:
+                self._fail(f"dataset 'setpoint' has shape {sp.shape} dtype {sp.dtype}, expected float64 "
+                           f"({n_pulses},) or ({n_pulses}, {n_cav})")
+        has_truth = "truth" in f
+        if has_truth:
+            g = f["truth"]
+            for name in _TRUTH_PER_PULSE:
+                if name not in g:
+                    self._fail(f"dataset 'truth/{name}' is missing")
+                if g[name].shape[1:] != (n_cav,) or g[name].shape[0] < n_pulses:
+                    self._fail(f"dataset 'truth/{name}' has shape {g[name].shape}, expected ({n_pulses}, {n_cav})")
+            if "quench_limit" not in g or g["quench_limit"].shape != (n_cav,):
+                self._fail(f"dataset 'truth/quench_limit' is missing or not shaped ({n_cav},)")
+        return ArchiveInfo(
+            path=self.path, n_pulses=n_pulses, n_cavities=n_cav, n_samples=n_samples,
+            sample_rate_hz=float(attrs["sample_rate_hz"]), f0_hz=float(attrs["f0_hz"]), cavities=cavities,
+            station=_text(attrs["station"]) if "station" in attrs else None, dtype=str(probe.dtype),
+            has_reflected="reflected" in f, has_setpoint="setpoint" in f, has_truth=has_truth,
+            first_pulse_id=int(ids[0]) if n_pulses else None, last_pulse_id=int(ids[-1]) if n_pulses else None,
+        )
+
+    def batch(self, start=0, stop=None) -> PulseBatch:
+        """Pulses ``start:stop`` as a PulseBatch."""
+        info, f = self.info, self.file
+        start, stop, _ = slice(start, stop).indices(info.n_pulses)
+        setpoint = None
+        if info.has_setpoint:
+            setpoint = f["setpoint"][start:stop]
+            if np.all(np.isnan(setpoint)):
+                setpoint = None
+        return PulseBatch(
+            forward=f["forward"][start:stop], probe=f["probe"][start:stop],
+            reflected=f["reflected"][start:stop] if info.has_reflected else None,
+            sample_rate_hz=info.sample_rate_hz, pulse_id=f["pulse_id"][start:stop],
+            timestamp=f["timestamp"][start:stop], setpoint=setpoint, cavities=info.cavities,
+            f0_hz=info.f0_hz, station=info.station,
+        )
+
+    def truth(self, start=0, stop=None) -> Truth | None:
+        if not self.info.has_truth:
+            return None
+        start, stop, _ = slice(start, stop).indices(self.info.n_pulses)
+        g = self.file["truth"]
+        fault = None
+        if "fault" in g:
+            fault = np.array([[_text(x) for x in row] for row in g["fault"][start:stop]], dtype=object)
+            fault = fault.reshape(stop - start, self.info.n_cavities).astype(str)
+        return Truth(
+            label=g["label"][start:stop].astype(np.int8), q0_min=g["q0_min"][start:stop],
+            half_bandwidth_hz=g["half_bandwidth_hz"][start:stop], detuning_hz=g["detuning_hz"][start:stop],
+            quench_limit=g["quench_limit"][()], fault=fault,
+        )
+
+    def close(self):
+        if self.file is not None:
+            self.file.close()
+            self.file = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def open_archive(path) -> _Archive:
+    """Open and validate an archive; use as a context manager. Raises ArchiveFormatError."""
+    return _Archive(path)
+
+
+def read_archive(path, start=0, stop=None):
+    """Read pulses ``start:stop``: returns ``(PulseBatch, Truth or None)``."""
+    with open_archive(path) as archive:
+        return archive.batch(start, stop), archive.truth(start, stop)
+
+
+def iter_archive(path, chunk=256):
+    """Yield ``(PulseBatch, Truth or None)`` chunks of up to ``chunk`` pulses."""
+    with open_archive(path) as archive:
+        for start in range(0, archive.info.n_pulses, chunk):
+            yield archive.batch(start, start + chunk), archive.truth(start, start + chunk)
+
+
+def archive_info(path) -> ArchiveInfo:
+    with open_archive(path) as archive:
+        return archive.info
+
+
+def _text(value):
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        return _text(value[()])
+    return value if value is None or isinstance(value, str) else str(value)
+
+
+def _short(error) -> str:
+    return str(error).splitlines()[0][:200] if str(error) else type(error).__name__

@@ -1,0 +1,104 @@
+"""Figures (matplotlib, Agg backend): readable at a glance, units on every axis."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["pulse_figure", "pulse_trend_figure", "LABEL_COLOURS"]
+
+LABEL_COLOURS = {0: "#4c72b0", 1: "#dd8452", 2: "#c44e52", 3: "#8c1c13", 4: "#999999", 5: "#8172b3"}
+LABEL_NAMES = {0: "nominal", 1: "incipient", 2: "soft quench", 3: "hard quench", 4: "RF off / out", 5: "other fault"}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _phases(ax, timing_us):
+    if timing_us is None:
+        return
+    start, fill_end, flat_end, end = timing_us
+    for a, b, colour, name in ((start, fill_end, "#fde0c5", "fill"), (fill_end, flat_end, "#d4ecd4", "flattop"),
+                               (flat_end, end, "#dde4f3", "decay")):
+        ax.axvspan(a, b, color=colour, alpha=0.6, lw=0, zorder=0)
+        ax.text((a + b) / 2, 0.98, name, transform=ax.get_xaxis_transform(), ha="center", va="top", fontsize=8,
+                color="#555555")
+
+
+def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None):
+    """Probe, forward and reflected amplitude and phase over one pulse.
+
+    ``timing`` is a PulseTiming (fill, flattop and decay are shaded) or None.
+    """
+    plt = _pyplot()
+    t_us = batch.time * 1e6
+    spans = None
+    if timing is not None:
+        us = 1e6 / timing.sample_rate_hz
+        spans = (timing.rf_start * us, timing.fill_end * us, timing.flattop_end * us, t_us[-1])
+    fig, (ax_a, ax_p) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    signals = [("probe", batch.probe, "#1f77b4"), ("forward", batch.forward, "#2ca02c")]
+    if batch.reflected is not None:
+        signals.append(("reflected", batch.reflected, "#d62728"))
+    for name, data, colour in signals:
+        wave = data[pulse, cavity]
+        ax_a.plot(t_us, np.abs(wave), color=colour, lw=1.2, label=name)
+        amplitude = np.abs(wave)
+        phase = np.where(amplitude > 0.02 * amplitude.max(), np.degrees(np.angle(wave)), np.nan)
+        ax_p.plot(t_us, phase, color=colour, lw=1.0, label=name)
+    _phases(ax_a, spans)
+    _phases(ax_p, spans)
+    ax_a.set_ylabel("amplitude (MV/m)")
+    ax_p.set_ylabel("phase (deg)")
+    ax_p.set_xlabel("time in the pulse (µs)")
+    ax_a.legend(loc="center right", frameon=False)
+    name = batch.cavities[cavity]
+    ax_a.set_title(title or f"cavity {name}, pulse {batch.pulse_id[pulse]}")
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def pulse_trend_figure(batch, truth=None, cavity=0, flattop=None, path=None):
+    """Pulse-by-pulse panel: flattop amplitude, set point, and (with truth) label and Q0."""
+    plt = _pyplot()
+    n_rows = 2 if truth is not None else 1
+    fig, axes = plt.subplots(n_rows, 1, figsize=(9, 3 + 2.2 * n_rows), sharex=True, constrained_layout=True,
+                             squeeze=False)
+    axes = axes[:, 0]
+    if flattop is None:
+        flattop = slice(batch.n_samples // 2, batch.n_samples // 2 + 1)
+    amplitude = np.abs(batch.probe[:, cavity, flattop]).mean(axis=-1)
+    ids = batch.pulse_id
+    ax = axes[0]
+    ax.plot(ids, amplitude, color="#333333", lw=0.8, label="flattop field")
+    if batch.setpoint is not None:
+        ax.plot(ids, batch.setpoint_per_cavity()[:, cavity], color="#1f77b4", lw=1, ls="--", label="set point")
+    if truth is not None:
+        label = truth.label[:, cavity]
+        for value in (1, 2, 3, 5):
+            mask = label == value
+            if mask.any():
+                ax.scatter(ids[mask], amplitude[mask], s=14, color=LABEL_COLOURS[value], label=LABEL_NAMES[value],
+                           zorder=3)
+        ax.axhline(truth.quench_limit[cavity], color="#8c1c13", lw=0.8, ls=":", label="quench limit")
+        q0 = axes[1]
+        q0.semilogy(ids, truth.q0_min[:, cavity], color="#333333", lw=0.8)
+        for level, text in ((1e9, "incipient"), (1e8, "soft"), (1e7, "hard")):
+            q0.axhline(level, color="#999999", lw=0.6, ls=":")
+            q0.text(ids[0], level, f" {text}", va="bottom", fontsize=8, color="#666666")
+        q0.set_ylabel("lowest Q0 in pulse")
+    ax.set_ylabel("field (MV/m)")
+    ax.legend(loc="lower left", ncol=3, fontsize=8, frameon=False)
+    ax.set_title(f"cavity {batch.cavities[cavity]}: pulse by pulse")
+    axes[-1].set_xlabel("pulse id")
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
