@@ -1,0 +1,277 @@
+"""Batched subspace identification: PO-MOESP and N4SID with noise covariances and K.
+
+Notation (Verhaegen 1994; Van Overschee & De Moor 1996; SLICOT IB01AD/BD): ``s`` block rows,
+``m`` inputs, ``l`` outputs, ``N = n_samples - 2s + 1`` columns. The block Hankel matrix
+holds past inputs ``Up``, future inputs ``Uf``, past and future outputs ``Yp``, ``Yf``. With the
+upper-triangular factor ``R`` of ``H = [Uf Up Yp Yf]`` (``R'R = H'H``, from the Gram matrix
+by Cholesky as SLICOT's ALG = 'C'):
+
+* **MOESP** (PO-MOESP): the SVD of ``[R_24; R_34]`` (the part of ``Yf`` in the past data
+  orthogonal to ``Uf``) gives the order and the extended observability matrix ``Gamma``;
+  ``C`` is its first block row and ``A`` solves ``Gamma_up A = Gamma_down`` by least squares.
+  This reproduces SLICOT IB01AD/IB01BD (METH = 'M', ALG = 'C') exactly.
+* **N4SID**: the SVD of the oblique projection ``O = Yf /_Uf Wp`` gives ``Gamma = U_n S_n^(1/2)``.
+
+``B``, ``D`` and the noise covariances then come from the state sequences
+``X_i = Gamma^+ O_i`` and ``X_(i+1) = Gamma_up^+ O_(i+1)`` (Van Overschee & De Moor 1996,
+alg. 2), evaluated through the Gram matrix without forming them: with ``A``, ``C`` fixed,
+``B`` and ``D`` solve ``[X_(i+1) - A X_i; Y_i - C X_i] = [B; D] U_i`` by least squares and the
+residuals give ``Q``, ``S``, ``Ry``; ``K`` follows from the filter Riccati equation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+from ..errors import IdentificationError
+from ._gram import hankel_gram, upper_cholesky
+from .model import StateSpaceModel
+from .riccati import kalman_gain
+
+__all__ = ["moesp", "n4sid", "minimum_samples"]
+
+
+def minimum_samples(block_rows: int, n_inputs: int, n_outputs: int) -> int:
+    """Fewest samples for ``block_rows``: ``2 (m + l + 1) s - 1`` (as SLICOT IB01AD)."""
+    return 2 * (n_inputs + n_outputs + 1) * block_rows - 1
+
+
+def _prepare(u, y, order, block_rows):
+    u = np.asarray(u)
+    y = np.asarray(y)
+    for name, value in (("u", u), ("y", y)):
+        if value.dtype.kind not in "biuf":
+            raise IdentificationError(f"{name} must be real numbers, got dtype {value.dtype}"
+                                      + (" (pass real and imaginary parts as two channels)" if value.dtype.kind == "c" else ""))
+    if u.ndim == 1:
+        u = u[np.newaxis]
+    if y.ndim == 1:
+        y = y[np.newaxis]
+    if u.shape[:-2] != y.shape[:-2] or u.shape[-1] != y.shape[-1]:
+        raise IdentificationError(
+            f"u shaped {u.shape} and y shaped {y.shape} do not match: expected (..., n_inputs, n_samples) "
+            "and (..., n_outputs, n_samples) with the same leading axes and n_samples")
+    if not isinstance(order, (int, np.integer)) or order < 1:
+        raise IdentificationError(f"order must be a positive integer, got {order!r}")
+    if not isinstance(block_rows, (int, np.integer)) or block_rows <= order:
+        raise IdentificationError(f"block_rows must be an integer larger than order ({order}), got {block_rows!r}")
+    m, l, n_samples = u.shape[-2], y.shape[-2], u.shape[-1]
+    if l * block_rows < order:
+        raise IdentificationError(f"order {order} exceeds n_outputs * block_rows = {l * block_rows}")
+    needed = minimum_samples(block_rows, m, l)
+    if n_samples < needed:
+        raise IdentificationError(
+            f"{n_samples} samples are too few for {block_rows} block rows with {m} inputs and {l} outputs "
+            f"(need at least {needed})")
+    batch_shape = u.shape[:-2]
+    u = u.reshape((-1, m, n_samples)).astype(float)
+    y = y.reshape((-1, l, n_samples)).astype(float)
+    return u, y, batch_shape
+
+
+class _Layout:
+    """Index sets of the natural Gram order ``j * c + channel`` (j = time shift)."""
+
+    def __init__(self, s, m, l):
+        c = m + l
+        idx = lambda blocks, channels: np.array([j * c + ch for j in blocks for ch in channels], dtype=int)
+        inputs, outputs = range(m), range(m, c)
+        self.up, self.uf = idx(range(s), inputs), idx(range(s, 2 * s), inputs)
+        self.yp, self.yf = idx(range(s), outputs), idx(range(s, 2 * s), outputs)
+        self.wp = np.concatenate([self.up, self.yp])
+        self.permuted = np.concatenate([self.uf, self.up, self.yp, self.yf])  # SLICOT's order
+        # shifted partition for X_(i+1): one more past block
+        self.wp_next = np.concatenate([idx(range(s + 1), inputs), idx(range(s + 1), outputs)])
+        self.uf_next, self.yf_next = idx(range(s + 1, 2 * s), inputs), idx(range(s + 1, 2 * s), outputs)
+        self.u_now, self.y_now = idx([s], inputs), idx([s], outputs)
+        self.size = 2 * s * c
+
+
+def _t(x):
+    return np.swapaxes(x, -1, -2)
+
+
+def _sub(g, rows, cols):
+    return g[:, rows[:, None], cols[None, :]]
+
+
+def _solve(lhs, rhs):
+    """Batched ``lhs x = rhs`` that never raises: per-entry least squares where singular."""
+    with np.errstate(all="ignore"):
+        try:
+            return np.linalg.solve(lhs, rhs)
+        except np.linalg.LinAlgError:
+            out = np.full(lhs.shape[:-1] + rhs.shape[-1:], np.nan)
+            for b in range(lhs.shape[0]):
+                if np.all(np.isfinite(lhs[b])) and np.all(np.isfinite(rhs[b])):
+                    out[b] = np.linalg.lstsq(lhs[b], rhs[b], rcond=1e-12)[0]
+            return out
+
+
+def _regression(gram, target, regressors):
+    """Coefficients ``Theta`` of ``target ~ Theta regressors`` from the Gram matrix (batched).
+
+    A relative ridge of 1e-12 keeps the normal equations defined when the regressors are
+    exactly dependent (noise-free data, where the past outputs span only n directions).
+    """
+    lhs = _sub(gram, regressors, regressors).copy()
+    np.einsum("bii->bi", lhs)[...] *= 1.0 + 1e-12
+    return _t(_solve(lhs, _sub(gram, regressors, target)))
+
+
+def _observability_to_ac(gamma, l):
+    up, down = gamma[:, :-l], gamma[:, l:]
+    A = _solve(_t(up) @ up, _t(up) @ down)
+    return A, gamma[:, :l].copy()
+
+
+def _input_and_noise(gram, layout, gamma, A, C, m, l, n_columns, covariances):
+    """B, D and the noise covariances through the state sequences (see module notes)."""
+    batch, n = A.shape[0], A.shape[-1]
+    size = layout.size
+    theta = _regression(gram, layout.yf, np.concatenate([layout.uf, layout.wp]))
+    theta_w = theta[:, :, layout.uf.size:]
+    with np.errstate(all="ignore"):
+        gamma_pinv = np.linalg.pinv(gamma)
+        gamma_up_pinv = np.linalg.pinv(gamma[:, :-l])
+    M1 = np.zeros((batch, n, size))
+    M1[:, :, layout.wp] = gamma_pinv @ theta_w
+    theta_next = _regression(gram, layout.yf_next, np.concatenate([layout.uf_next, layout.wp_next]))
+    M2 = np.zeros((batch, n, size))
+    M2[:, :, layout.wp_next] = gamma_up_pinv @ theta_next[:, :, layout.uf_next.size:]
+    Eu = np.zeros((m, size))
+    Eu[np.arange(m), layout.u_now] = 1.0
+    Ey = np.zeros((l, size))
+    Ey[np.arange(l), layout.y_now] = 1.0
+    state_part = M2 - A @ M1          # X_(i+1) - A X_i
+    output_part = Ey - C @ M1         # Y_i - C X_i
+    with np.errstate(all="ignore"):
+        gu = gram @ Eu.T               # (batch, size, m)
+        uu = Eu @ gu                   # (batch, m, m)
+        uu_inv = np.linalg.pinv(uu)
+        B = state_part @ gu @ uu_inv
+        D = output_part @ gu @ uu_inv
+        if not covariances:
+            return B, D, None
+        F = np.concatenate([state_part - B @ Eu, output_part - D @ Eu], axis=1)
+        sigma = F @ gram @ _t(F) / n_columns
+    sigma = 0.5 * (sigma + _t(sigma))
+    return B, D, (sigma[:, :n, :n], sigma[:, n:, n:], sigma[:, :n, n:])
+
+
+def _identify(u, y, order, block_rows, sample_time, covariances, method, input_matrices=True):
+    u, y, batch_shape = _prepare(u, y, order, block_rows)
+    batch, m, n_samples = u.shape
+    l, s, n = y.shape[1], int(block_rows), int(order)
+    w = np.concatenate([u, y], axis=1)
+    finite = np.all(np.isfinite(w), axis=(1, 2))
+    w[~finite] = 0.0
+    gram = hankel_gram(w, 2 * s)
+    layout = _Layout(s, m, l)
+    n_columns = n_samples - 2 * s + 1
+    R, valid = upper_cholesky(gram[:, layout.permuted[:, None], layout.permuted[None, :]], 2 * m * s)
+    valid &= finite
+    ms, ls = m * s, l * s
+    if method == "moesp":
+        blk = R[:, ms:2 * ms + ls, 2 * ms + ls:]
+        product = _t(blk) @ blk
+    else:
+        theta = _regression(gram, layout.yf, np.concatenate([layout.uf, layout.wp]))
+        theta_w = theta[:, :, layout.uf.size:]
+        product = theta_w @ _sub(gram, layout.wp, layout.wp) @ _t(theta_w)
+    product = np.where(valid[:, None, None], product, np.eye(product.shape[-1]))
+    eigval, eigvec = np.linalg.eigh(0.5 * (product + _t(product)))
+    singular_values = np.sqrt(np.maximum(eigval[:, ::-1], 0.0))
+    output_scale = np.sqrt(np.abs(np.einsum("bii->b", _sub(gram, layout.yf, layout.yf))))
+    valid &= singular_values[:, 0] > 1e-10 * output_scale  # outputs that carry no response
+    basis = eigvec[:, :, ::-1][:, :, :n]
+    if method == "moesp":
+        gamma = basis
+    else:
+        gamma = basis * np.sqrt(singular_values[:, None, :n])
+    A, C = _observability_to_ac(gamma, l)
+    nan = lambda *shape: np.full((batch,) + shape, np.nan)
+    if input_matrices:
+        B, D, noise = _input_and_noise(gram, layout, gamma, A, C, m, l, n_columns, covariances)
+    else:
+        B, D, noise = nan(n, m), nan(l, m), None
+    if noise is None:
+        Q, Ry, S, K, innovation = nan(n, n), nan(l, l), nan(n, l), nan(n, l), nan(l, l)
+    else:
+        Q, Ry, S = noise
+        K, _, innovation = kalman_gain(A, C, Q, Ry, S)
+    valid &= np.all(np.isfinite(A), axis=(1, 2))
+    if input_matrices:
+        valid &= np.all(np.isfinite(B), axis=(1, 2))
+    results = dict(A=A, B=B, C=C, D=D, K=K, state_covariance=Q, output_covariance=Ry, cross_covariance=S,
+                   innovation_covariance=innovation, singular_values=singular_values)
+    for key, value in results.items():
+        value[~valid] = np.nan
+        results[key] = value.reshape(batch_shape + value.shape[1:])
+    valid = valid.reshape(batch_shape)
+    if batch_shape == () and not valid:
+        reason = "non-finite samples" if not finite[0] else "rank-deficient data (no excitation?)"
+        raise IdentificationError(f"cannot identify a model from these data: {reason}")
+    return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
+
+
+def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, covariances=True) -> StateSpaceModel:
+    """PO-MOESP subspace identification, batched over leading axes.
+
+    Parameters
+    ----------
+    u : array_like, shape (..., n_inputs, n_samples)
+        Real input signals.
+    y : array_like, shape (..., n_outputs, n_samples)
+        Real output signals.
+    order : int
+        Model order n (``0 < n < block_rows``).
+    block_rows : int
+        Number of block rows s of the Hankel matrices.
+    sample_time : float
+        Ts, s; used for continuous-time eigenvalues.
+    input_matrices : bool
+        Estimate B and D (default True); without them only A, C and the singular values
+        (all the eigenvalue residuals need) are computed, about twice as fast.
+    covariances : bool
+        Estimate Q, Ry, S and the Kalman gain K (default True; needs input_matrices).
+
+    Returns
+    -------
+    StateSpaceModel
+        With the batch's leading shape. Entries whose data are non-finite or rank-deficient
+        are NaN with ``valid`` False; for a single (unbatched) data set this raises
+        IdentificationError instead.
+
+    References
+    ----------
+    M. Verhaegen, "Identification of the deterministic part of MIMO state space models given
+    in innovations form from input-output data", Automatica 30 (1994) 61-74; SLICOT IB01AD,
+    IB01BD (METH = 'M', ALG = 'C'); paper section III.C.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from socc.sysid import moesp
+    >>> rng = np.random.default_rng(0)
+    >>> u = rng.normal(size=(1, 500))
+    >>> y = np.zeros((1, 500))
+    >>> for k in range(1, 500):
+    ...     y[0, k] = 0.9 * y[0, k - 1] + u[0, k - 1]
+    >>> model = moesp(u, y, order=1, block_rows=5)
+    >>> round(float(model.eigenvalues(continuous=False)[0].real), 6)
+    0.9
+    """
+    return _identify(u, y, order, block_rows, sample_time, covariances and input_matrices, "moesp", input_matrices)
+
+
+def n4sid(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, covariances=True) -> StateSpaceModel:
+    """N4SID subspace identification (unweighted oblique projection), batched; see :func:`moesp`.
+
+    References
+    ----------
+    P. Van Overschee, B. De Moor, "N4SID: subspace algorithms for the identification of
+    combined deterministic-stochastic systems", Automatica 30 (1994) 75-93.
+    """
+    return _identify(u, y, order, block_rows, sample_time, covariances and input_matrices, "n4sid", input_matrices)
