@@ -121,7 +121,7 @@ def test_each_fault_is_labelled_and_leaves_its_signature(kind):
     if kind == "klystron-dropout":
         assert np.abs(record.forward[:, k + 5:t.flattop_end]).max() < 0.1
     elif kind == "detuning-jump":
-        assert record.detuning_hz[2] - before.detuning_hz[2] > 50
+        assert record.detuning_hz[2] - before.detuning_hz[2] > 30  # 150 Hz over the last third
     elif kind == "probe-glitch":
         assert np.abs(record.probe[2, k] - before.probe[2, k]) > 0.15 * 30
     else:

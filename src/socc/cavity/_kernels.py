@@ -81,7 +81,7 @@ def station_pulse(
     mode_phi, mode_gam, mode_state,
     quench_limit, growth, seed, inv_normal_q, latch, sustain, collapse_time, heating,
     cooling_time, max_wall_heat, wall_heat,
-    noise, noise_scale, probe_glitch, forward_calibration, stats_start,
+    noise, noise_scale, probe_glitch, forward_calibration, stats_start, stats_stop,
 ):
     """One RF pulse of a station with vector-sum PI control, LFD and quench physics.
 
@@ -92,8 +92,9 @@ def station_pulse(
     ``probe_glitch`` is added to the measured probe.
     Modifies ``mode_state`` and ``wall_heat`` in place (carried to the next pulse).
     Returns measured probe, forward, reflected (n_cav, n_samples) and per-cavity
-    statistics: lowest Q0, mean half bandwidth and mean detuning (rad/s) from
-    sample ``stats_start`` on, and the peak normal-conducting area.
+    statistics: lowest Q0 (from sample ``stats_start`` on), mean half bandwidth and mean
+    detuning (rad/s) over the RF pulse (samples ``stats_start`` to ``stats_stop``), and the
+    peak normal-conducting area.
     """
     n_samples, n_cav = detune_offset.shape
     n_modes = mode_phi.shape[1]
@@ -130,7 +131,8 @@ def station_pulse(
             integral += ki * dt * error
             drive += kp * error + integral
         klystron = _rapp(drive * rf_gate[k], saturation, smoothness)
-        if k >= stats_start:
+        in_stats = stats_start <= k < stats_stop
+        if in_stats:
             n_stats += 1
         for c in range(n_cav):
             incident = distribution[c] * klystron
@@ -145,11 +147,11 @@ def station_pulse(
             inv_q0 = inv_q0_nominal[c] + area[c] * inv_normal_q
             rate = ext[c] + 0.5 * w0 * inv_q0
             q0 = 1.0 / inv_q0
-            if k >= stats_start:
+            if in_stats:
                 rate_sum[c] += rate
                 detune_sum[c] += detune
-                if q0 < q0_min[c]:
-                    q0_min[c] = q0
+            if k >= stats_start and q0 < q0_min[c]:
+                q0_min[c] = q0
             amplitude = abs(field[c])
             field[c] = _zoh_step(field[c], incident, rate, detune, ext[c], dt)
             # quench zone and wall heat

@@ -322,7 +322,7 @@ class Station:
             config.quench_limit, quench.growth_rate, quench.seed_area, 1.0 / quench.normal_q,
             quench.latch_area, quench.sustain_fraction, quench.collapse_time, quench.heating,
             quench.cooling_time, quench.max_wall_heat, state.wall_heat,
-            noise, noise_scale, probe_glitch, calibration, timing.rf_start,
+            noise, noise_scale, probe_glitch, calibration, timing.rf_start, timing.flattop_end,
         )
 
         probe, forward, reflected = probe.T, forward.T, reflected.T

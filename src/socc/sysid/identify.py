@@ -1,0 +1,328 @@
+"""`identify(batch, method=...)`: per (pulse, cavity) identification of a PulseBatch.
+
+Methods
+-------
+``subspace``
+    The paper's black-box model (section III.C): a real 2-input 2-output state-space model of
+    order 2 with disturbance matrix K, identified by PO-MOESP from ``[Re F, Im F]`` and
+    ``[Re V, Im V]``. The waveform is first averaged over blocks of ``decimation`` samples
+    (16 us by default) from the start of the RF pulse to the end of the record: at 1 MHz,
+    10 block rows span only 10 us of a 1.1 ms time constant and the estimate is poor (the
+    second pole drifts to a meaningless value); at 16 us a block-row window covers 160 us
+    and the record keeps ~110 samples, above the 99 that 10 block rows need.
+``greybox``
+    The grey-box model of eq. 2-5 (constant ``w12``, ``dw`` and complex drive gain) fitted by
+    prediction-error minimisation of the simulated output (scipy ``least_squares``), the paper's
+    slower alternative. One optimisation per pulse and cavity.
+``physics``
+    The energy balance of the complex first-order model, least squares over the pulse
+    (:mod:`socc.sysid.physics`): half bandwidth independent of the detuning.
+``inverse``
+    Intra-pulse ``w12(t)``, ``dw(t)`` from the inverse cavity equation with the drive gain of
+    the pulse's own physics fit (or a given one); the pulse-level values are the
+    ``|V|^2``-weighted means over the RF pulse, and ``half_bandwidth_late`` the mean over the
+    last quarter of the RF pulse, where a quench grows.
+
+Every method reports the fit to prediction and to simulation (NRMSE, %, per I and Q
+channel; paper section III.F). Pulses that are not ``ok`` (see :mod:`pulse_status`) get NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import IdentificationError
+from ..pulses import PulseBatch
+from .calibration import calibrate, rf_windows
+from .physics import inverse_traces, physics_fit
+from .pulse_status import STATUS_OK, pulse_status
+
+__all__ = ["identify", "Identification", "METHODS", "nrmse_fit"]
+
+METHODS = ("subspace", "greybox", "physics", "inverse")
+
+
+@dataclass(frozen=True)
+class Identification:
+    """Per (pulse, cavity) results; arrays shaped (n_pulses, n_cavities[, ...]).
+
+    Attributes
+    ----------
+    method : str
+    eigenvalues : complex, (..., 2)
+        Continuous-time eigenvalues, rad/s, ``[lambda_1, lambda_2]`` with
+        ``Im(lambda_1) >= Im(lambda_2)`` (``lambda_1 = -w12 + j|dw|`` for a cavity).
+    half_bandwidth, detuning : float, rad/s
+    fit_prediction, fit_simulation : float, (..., 2)
+        NRMSE fit in % of the I and Q probe channels (100 % = perfect).
+    status : str
+        ``ok``, ``no-rf`` or ``invalid``.
+    drive_gain : complex
+        ``g`` of ``dV/dt = (-w12 + j dw) V + g F`` (NaN for ``subspace``).
+    extra : dict
+        Method-specific arrays (``half_bandwidth_late``, traces, models).
+    """
+
+    method: str
+    eigenvalues: np.ndarray
+    half_bandwidth: np.ndarray
+    detuning: np.ndarray
+    fit_prediction: np.ndarray
+    fit_simulation: np.ndarray
+    status: np.ndarray
+    drive_gain: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def valid(self) -> np.ndarray:
+        return (self.status == STATUS_OK) & np.isfinite(self.half_bandwidth)
+
+
+def nrmse_fit(measured, modelled, mask=None):
+    """``100 (1 - ||y - y_model|| / ||y - mean(y)||)`` per channel, over ``mask`` (time axis last)."""
+    measured = np.asarray(measured, float)
+    modelled = np.asarray(modelled, float)
+    w = np.ones(measured.shape) if mask is None else np.broadcast_to(mask, measured.shape).astype(float)
+    count = np.maximum(w.sum(-1, keepdims=True), 1)
+    mean = (w * measured).sum(-1, keepdims=True) / count
+    with np.errstate(all="ignore"):
+        return 100 * (1 - np.sqrt((w * (measured - modelled) ** 2).sum(-1)) / np.sqrt((w * (measured - mean) ** 2).sum(-1)))
+
+
+def _iq(x):
+    return np.stack([x.real, x.imag], axis=-2)
+
+
+def _complex_model_outputs(probe, forward, lam, gain, sample_time, start):
+    """Simulation (from V[start]) and one-step prediction of ``dV/dt = lam V + g F`` (exact ZOH)."""
+    from ..cavity._kernels import cavity_zoh
+
+    n = probe.shape[-1]
+    p = np.exp(lam * sample_time)
+    with np.errstate(all="ignore"):
+        b = np.where(np.abs(lam) > 0, (p - 1) / lam, sample_time) * gain
+    prediction = np.full(probe.shape, np.nan + 0j)
+    prediction[..., 1:] = p[..., None] * probe[..., :-1] + b[..., None] * forward[..., :-1]
+    simulation = np.full(probe.shape, np.nan + 0j)
+    flat_v = probe.reshape(-1, n)
+    flat_f = (forward * gain[..., None]).reshape(-1, n)
+    flat_lam = lam.reshape(-1)
+    s = np.broadcast_to(start, probe.shape[:-1]).reshape(-1)
+    out = simulation.reshape(-1, n)
+    for i in range(flat_v.shape[0]):
+        if not np.isfinite(flat_lam[i]) or not np.all(np.isfinite(flat_f[i])):
+            continue
+        k0 = int(s[i])
+        seg = cavity_zoh(np.ascontiguousarray(flat_f[i:i + 1, k0:]), np.full((1, n - k0), -flat_lam[i].real),
+                         np.full((1, n - k0), flat_lam[i].imag), np.array([0.5]), sample_time,
+                         np.array([flat_v[i, k0]]))
+        out[i, k0:] = seg[0]
+    return simulation.reshape(probe.shape), prediction
+
+
+def _fits(probe, simulation, prediction, mask):
+    return (nrmse_fit(_iq(probe), _iq(np.nan_to_num(prediction)), mask[..., None, :]),
+            nrmse_fit(_iq(probe), _iq(np.nan_to_num(simulation)), mask[..., None, :]))
+
+
+def _weighted_mean(values, weight):
+    with np.errstate(all="ignore"):
+        return np.sum(np.nan_to_num(values) * weight, -1) / np.sum(weight, -1)
+
+
+def _pair(w12, dw):
+    return np.stack([-w12 + 1j * np.abs(dw), -w12 - 1j * np.abs(dw)], axis=-1)
+
+
+def _prepare_forward(batch, calibration):
+    forward = batch.forward
+    if calibration is False or batch.reflected is None:
+        return forward, None
+    if calibration == "auto":
+        with np.errstate(all="ignore"):
+            mismatch = np.sqrt(np.nanmean(np.abs(batch.probe - batch.forward - batch.reflected) ** 2, -1)
+                               / np.nanmean(np.abs(batch.probe) ** 2, -1))
+        if not np.nanmax(mismatch, initial=0.0) > 0.02:
+            return forward, None
+    amplitude = np.abs(np.nan_to_num(batch.forward))
+    common = (amplitude / np.maximum(amplitude.max(-1, keepdims=True), 1e-300)).mean(axis=1, keepdims=True)
+    mask = rf_windows(common)
+    cal = calibrate(batch.probe, batch.forward, batch.reflected, batch.sample_time, rf_mask=mask)
+    calibrated, _ = cal.apply(batch.forward, batch.reflected)
+    return calibrated, cal
+
+
+def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", decimation=None,
+             block_rows=10, order=2, window=None, drive_gain=None, keep_traces=False) -> Identification:
+    """Identify every (pulse, cavity) of ``batch`` with one of ``METHODS``.
+
+    Parameters
+    ----------
+    batch : PulseBatch
+    method : {"subspace", "greybox", "physics", "inverse"}
+    calibration : "auto", True, False
+        Calibrate forward/reflected from the pulses (:func:`socc.sysid.calibrate`) before the
+        estimators: ``"auto"`` when ``probe != forward + reflected`` by more than 2 %.
+    decimation : int, optional
+        Block averaging before ``subspace``/``greybox`` (default 16 us worth of samples).
+    block_rows, order : int
+        Subspace parameters (the paper's order 2).
+    window : int, optional
+        Window of the physics estimators (default 32 us worth of samples).
+    drive_gain : complex array, optional
+        Known drive gain for ``inverse`` (broadcast to (n_pulses, n_cavities)).
+    keep_traces : bool
+        Keep the intra-pulse traces of ``inverse`` in ``extra``.
+    """
+    if not isinstance(batch, PulseBatch):
+        raise IdentificationError(f"identify needs a PulseBatch, got {type(batch).__name__}")
+    if method not in METHODS:
+        raise IdentificationError(f"unknown method {method!r}; expected one of {METHODS}")
+    status = pulse_status(batch.probe, batch.forward)
+    ok = status == STATUS_OK
+    probe = np.where(ok[..., None], batch.probe, 0).astype(np.complex128)
+    forward, cal = _prepare_forward(batch, calibration)
+    forward = np.where(ok[..., None], forward, 0).astype(np.complex128)
+    ts = batch.sample_time
+    on, _ = rf_windows(np.where(ok[..., None], forward, 0))
+    start = np.argmax(on, axis=-1)
+    record = np.arange(batch.n_samples) >= start[..., None]
+    extra = {}
+    if cal is not None:
+        extra["calibration"] = cal
+    nan = np.full(status.shape, np.nan)
+    if method in ("physics", "inverse", "greybox"):
+        fit = physics_fit(probe, forward, ts, window=window)
+        w12, dw, gain = fit["half_bandwidth"], fit["detuning"], fit["drive_gain"]
+        if method == "greybox":
+            w12, dw, gain = _greybox(probe, forward, ts, w12, dw, gain, ok, start, decimation)
+        if method == "inverse":
+            g = gain if drive_gain is None else np.broadcast_to(np.asarray(drive_gain, complex), status.shape)
+            trace_w12, trace_dw = inverse_traces(probe, forward, ts, g, window=window)
+            # pulse-level values: |V|^2-weighted means over the RF pulse (the noise of the
+            # trace scales as 1/|V|, so this is the minimum-variance average)
+            weight = np.where(on & np.isfinite(trace_w12), np.abs(probe) ** 2, 0.0)
+            w12 = _weighted_mean(trace_w12, weight)
+            dw = _weighted_mean(trace_dw, weight)
+            rank = np.cumsum(on, axis=-1)
+            late = on & (rank > 0.75 * on.sum(-1, keepdims=True))
+            extra["half_bandwidth_late"] = _weighted_mean(trace_w12, np.where(late, weight, 0.0))
+            extra["detuning_late"] = _weighted_mean(trace_dw, np.where(late, weight, 0.0))
+            if keep_traces:
+                extra["half_bandwidth_trace"], extra["detuning_trace"] = trace_w12, trace_dw
+            gain = g
+        lam = -w12 + 1j * dw
+        simulation, prediction = _complex_model_outputs(probe, forward, lam, gain, ts, start)
+        fit_prediction, fit_simulation = _fits(probe, simulation, prediction, record)
+        eigenvalues = _pair(w12, dw)
+    else:
+        eigenvalues, w12, dw, fit_prediction, fit_simulation, model = _subspace(
+            probe, forward, ts, start, ok, decimation, block_rows, order)
+        gain = np.full(status.shape, np.nan + 0j)
+        extra["model"] = model
+    bad = ~ok | ~np.isfinite(w12)
+    for array in (w12, dw):
+        array[bad] = np.nan
+    eigenvalues[bad] = np.nan
+    fit_prediction[bad] = np.nan
+    fit_simulation[bad] = np.nan
+    status = np.where(ok & ~np.isfinite(w12), "invalid", status)
+    return Identification(method=method, eigenvalues=eigenvalues, half_bandwidth=w12, detuning=dw,
+                          fit_prediction=fit_prediction, fit_simulation=fit_simulation, status=status,
+                          drive_gain=np.asarray(gain), extra=extra)
+
+
+def _decimate(x, q, start):
+    """Block means of ``x[..., start:]`` (per entry start), shape (..., n_blocks)."""
+    n = x.shape[-1]
+    s0 = int(np.min(start)) if np.size(start) else 0
+    # a common start keeps the batch rectangular; earlier samples only add zeros (RF off)
+    n_blocks = (n - s0) // q
+    seg = x[..., s0:s0 + n_blocks * q]
+    return seg.reshape(seg.shape[:-1] + (n_blocks, q)).mean(-1), s0
+
+
+def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order):
+    from .regression import estimate_initial_state
+    from .subspace import minimum_samples, moesp
+
+    q = max(1, int(round(16e-6 / ts))) if decimation is None else int(decimation)
+    v, s0 = _decimate(probe, q, start)
+    f, _ = _decimate(forward, q, start)
+    needed = minimum_samples(block_rows, 2, 2)
+    if v.shape[-1] < needed:
+        raise IdentificationError(
+            f"after decimation by {q} only {v.shape[-1]} samples remain; {block_rows} block rows need {needed}")
+    u, y = _iq(f), _iq(v)
+    model = moesp(u, y, order=order, block_rows=block_rows, sample_time=q * ts)
+    eig = model.eigenvalues()
+    # lambda_1 has the larger imaginary part
+    order_idx = np.argsort(-eig.imag, axis=-1)
+    eig = np.take_along_axis(eig, order_idx, axis=-1)
+    w12 = -eig.real.mean(-1)
+    # the sign of the detuning from the rotation sense in the output basis (C A C^-1)
+    with np.errstate(all="ignore"):
+        physical = model.C @ model.A @ np.linalg.pinv(model.C)
+    sense = np.sign(physical[..., 1, 0] - physical[..., 0, 1])
+    dw = np.abs(eig[..., 0].imag) * np.where(sense == 0, 1, sense)
+    valid = model.valid & ok
+    fit_p = np.full(ok.shape + (2,), np.nan)
+    fit_s = np.full(ok.shape + (2,), np.nan)
+    if np.any(valid):
+        idx = np.nonzero(valid)
+        sub = lambda a: a[idx]
+        from .model import StateSpaceModel
+
+        part = StateSpaceModel(**{k: sub(getattr(model, k)) for k in (
+            "A", "B", "C", "D", "K", "state_covariance", "output_covariance", "cross_covariance",
+            "innovation_covariance", "singular_values")}, sample_time=model.sample_time, valid=sub(model.valid))
+        mask = np.ones(v.shape[-1], bool)
+        has_k = np.all(np.isfinite(part.K), axis=(-2, -1))
+        prediction = np.full(sub(y).shape, np.nan)
+        if has_k.any():
+            kpart = StateSpaceModel(**{k: getattr(part, k)[has_k] for k in (
+                "A", "B", "C", "D", "K", "state_covariance", "output_covariance", "cross_covariance",
+                "innovation_covariance", "singular_values")}, sample_time=part.sample_time)
+            prediction[has_k] = kpart.predict(sub(u)[has_k], sub(y)[has_k])
+        x0 = estimate_initial_state(part, sub(u), sub(y))
+        simulation = part.simulate(sub(u), x0)
+        fit_p[idx] = nrmse_fit(sub(y), np.nan_to_num(prediction), mask)
+        fit_s[idx] = nrmse_fit(sub(y), simulation, mask)
+    return eig, w12, dw, fit_p, fit_s, model
+
+
+def _greybox(probe, forward, ts, w12, dw, gain, ok, start, decimation):
+    """Prediction-error fit of the constant-coefficient model per pulse (scipy least_squares)."""
+    from scipy.optimize import least_squares
+
+    from ..cavity._kernels import cavity_zoh
+
+    q = max(1, int(round(4e-6 / ts))) if decimation is None else int(decimation)
+    out_w12, out_dw, out_g = w12.copy(), dw.copy(), gain.copy()
+    for index in zip(*np.nonzero(ok & np.isfinite(w12))):
+        k0 = int(start[index])
+        v = probe[index][k0:]
+        f = forward[index][k0:]
+        n = (v.size // q) * q
+        v_blocks = v[:n].reshape(-1, q).mean(-1)
+        f_blocks = f[:n].reshape(-1, q).mean(-1)
+        v0 = v_blocks[0]
+
+        def residual(theta):
+            lam_re, lam_im, g_re, g_im = theta
+            sim = cavity_zoh(np.ascontiguousarray(f_blocks[None] * complex(g_re, g_im)),
+                             np.full((1, f_blocks.size), -lam_re), np.full((1, f_blocks.size), lam_im),
+                             np.array([0.5]), q * ts, np.array([v0]))[0]
+            err = sim - v_blocks
+            return np.concatenate([err.real, err.imag])
+
+        x0 = np.array([-w12[index], dw[index], gain[index].real, gain[index].imag])
+        try:
+            result = least_squares(residual, x0, x_scale=np.abs(x0) + 1.0, method="lm", max_nfev=200)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        out_w12[index], out_dw[index] = -result.x[0], result.x[1]
+        out_g[index] = complex(result.x[2], result.x[3])
+    return out_w12, out_dw, out_g

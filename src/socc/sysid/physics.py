@@ -1,0 +1,243 @@
+"""Physics-based estimators of half bandwidth and detuning, batched.
+
+Both rest on the cavity equation ``dV/dt = (-w12 + j dw) V + g F`` (``g = 2 w12ext`` for
+calibrated signals; socc estimates it, complex, so a forward-calibration error does not bias
+``w12``). Over a window of ``W`` samples centred at ``k`` the equation integrates exactly (for
+constant coefficients and zero-order-hold signals) to
+
+    D[k] = (V[k+h] - V[k-h]) / (W Ts) = lambda_d Vbar[k] + g_d Fbar[k],
+
+with the window means ``Vbar``, ``Fbar`` and ``lambda_d = (exp(lambda Ts) - 1)/Ts``. Multiplying
+by ``conj(Vbar)`` and taking the real part removes the detuning exactly (the energy balance
+``d|V|^2/dt / 2 = -w12 |V|^2 + Re(g V* F)``)::
+
+    Re(Vbar* D) = -w12_d |Vbar|^2 + Re(g_d) Re(Vbar* Fbar) - Im(g_d) Im(Vbar* Fbar).
+
+* ``physics``: least squares of this real equation over the pulse (fill, flattop and decay,
+  where ``|Vbar|`` exceeds 5 % of its peak) for ``w12``, ``Re g``, ``Im g``; the detuning
+  follows from the imaginary part, ``Im(Vbar* (D - g Fbar)) = dw |Vbar|^2``. Because the
+  detuning drops out, a Lorentz-force swing of hundreds of Hz within the pulse does not bias
+  ``w12``. The window averages the probe noise (the noise bias of ``|Vbar|^2`` is
+  ``sigma^2 / W``, below 1e-7 relative), so no instrument is needed.
+* ``inverse``: the same equations solved sample by sample with ``g`` known (from the
+  reference pulses or the pulse's own fit): intra-pulse ``w12(t)`` and ``dw(t)``
+  (Bellandi et al., IEEE TNS 68 (2021) 385), which show a quench growing within one pulse.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["physics_fit", "inverse_traces", "default_window"]
+
+
+def default_window(sample_rate_hz: float) -> int:
+    """Window of about 32 us (32 samples at 1 MHz), even, at least 4 samples.
+
+    Shorter windows follow a fast Lorentz-force detuning better (the residual bias grows
+    with the square of the window); longer ones average more noise. 32 us keeps the bias
+    near 0.15 Hz for a 400 Hz swing and the spread below 0.2 Hz at 1e-3 noise.
+    """
+    return max(4, 2 * int(round(16e-6 * sample_rate_hz)))
+
+
+@njit(cache=True)
+def _solve3(xx, xy):
+    """Solve the symmetric 3x3 system with column scaling (Cramer); NaN if singular."""
+    sc = np.empty(3)
+    for i in range(3):
+        sc[i] = math.sqrt(xx[i, i]) if xx[i, i] > 0 else 1.0
+    m = np.empty((3, 3))
+    r = np.empty(3)
+    for i in range(3):
+        r[i] = xy[i] / sc[i]
+        for j in range(3):
+            m[i, j] = xx[i, j] / (sc[i] * sc[j])
+        # a tiny ridge keeps an unexcited unknown (Im g when V and F stay in phase) at zero
+        m[i, i] += 1e-10
+    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    c01 = m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0]
+    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    det = m[0, 0] * c00 - m[0, 1] * c01 + m[0, 2] * c02
+    sol = np.full(3, np.nan)
+    if not abs(det) > 1e-12:
+        return sol
+    sol[0] = (r[0] * c00 - m[0, 1] * (r[1] * m[2, 2] - m[1, 2] * r[2]) + m[0, 2] * (r[1] * m[2, 1] - m[1, 1] * r[2])) / det
+    sol[1] = (m[0, 0] * (r[1] * m[2, 2] - m[1, 2] * r[2]) - r[0] * c01 + m[0, 2] * (m[1, 0] * r[2] - r[1] * m[2, 0])) / det
+    sol[2] = (m[0, 0] * (m[1, 1] * r[2] - r[1] * m[2, 1]) - m[0, 1] * (m[1, 0] * r[2] - r[1] * m[2, 0]) + r[0] * c02) / det
+    for i in range(3):
+        sol[i] /= sc[i]
+    return sol
+
+
+@njit(cache=True)
+def _fit_kernel(probe, forward, sample_time, window, threshold, stride):
+    # probe, forward: (batch, n_samples) complex. Per entry: w12_d, Re g_d, Im g_d, dw_d,
+    # samples used, rms residual of the energy equation.
+    batch, n_samples = probe.shape
+    half = window // 2
+    out = np.full((batch, 6), np.nan)
+    xx = np.zeros((3, 3))
+    xy = np.zeros(3)
+    scale = 1.0 / (window * sample_time)
+    inv_w = 1.0 / window
+    for b in range(batch):
+        peak = 0.0
+        for k in range(0, n_samples, 4):  # the windowed field is smooth: every 4th sample finds its peak
+            v = probe[b, k]
+            a = v.real * v.real + v.imag * v.imag
+            if a > peak:
+                peak = a
+        if not (peak > 0.0 and peak < np.inf):
+            continue
+        limit = threshold * threshold * peak
+        sv = 0j
+        sf = 0j
+        for j in range(window):
+            sv += probe[b, j]
+            sf += forward[b, j]
+        xx[:] = 0.0
+        xy[:] = 0.0
+        s_imd = 0.0
+        s_vf = 0j
+        s_vv = 0.0
+        s_yy = 0.0
+        used = 0
+        countdown = 0
+        for k in range(half, n_samples - half):
+            countdown -= 1
+            if countdown < 0:
+                countdown = stride - 1
+                vbar = sv * inv_w
+                a = vbar.real * vbar.real + vbar.imag * vbar.imag
+                if a > limit:
+                    fbar = sf * inv_w
+                    d = (probe[b, k + half] - probe[b, k - half]) * scale
+                    cvf = vbar.conjugate() * fbar
+                    cvd = vbar.conjugate() * d
+                    x0 = -a
+                    x1 = cvf.real
+                    x2 = -cvf.imag
+                    y = cvd.real
+                    xx[0, 0] += x0 * x0
+                    xx[0, 1] += x0 * x1
+                    xx[0, 2] += x0 * x2
+                    xx[1, 1] += x1 * x1
+                    xx[1, 2] += x1 * x2
+                    xx[2, 2] += x2 * x2
+                    xy[0] += x0 * y
+                    xy[1] += x1 * y
+                    xy[2] += x2 * y
+                    s_yy += y * y
+                    s_imd += cvd.imag
+                    s_vf += cvf
+                    s_vv += a
+                    used += 1
+            if k + half < n_samples:
+                sv += probe[b, k + half] - probe[b, k - half]
+                sf += forward[b, k + half] - forward[b, k - half]
+        if used < 8:
+            continue
+        xx[1, 0] = xx[0, 1]
+        xx[2, 0] = xx[0, 2]
+        xx[2, 1] = xx[1, 2]
+        sol = _solve3(xx, xy)
+        if not np.isfinite(sol[0]):
+            continue
+        g = complex(sol[1], sol[2])
+        resid = s_yy - 2 * (sol[0] * xy[0] + sol[1] * xy[1] + sol[2] * xy[2])
+        for i in range(3):
+            for j in range(3):
+                resid += sol[i] * xx[i, j] * sol[j]
+        out[b, 0] = sol[0]
+        out[b, 1] = sol[1]
+        out[b, 2] = sol[2]
+        out[b, 3] = (s_imd - (g * s_vf).imag) / s_vv
+        out[b, 4] = used
+        out[b, 5] = math.sqrt(max(resid, 0.0) / used)
+    return out
+
+
+def _to_continuous(w12_d, dw_d, sample_time):
+    """Map the window-difference coefficient ``lambda_d`` to continuous time (rad/s)."""
+    lam_d = -w12_d + 1j * dw_d
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = np.log1p(lam_d * sample_time) / sample_time
+    return -lam.real, lam.imag
+
+
+def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, stride=None):
+    """Half bandwidth, detuning and drive gain of every pulse (see module notes).
+
+    Parameters
+    ----------
+    probe, forward : array_like, complex, shape (..., n_samples)
+        Calibrated (or at least consistently scaled) probe and forward waveforms.
+    sample_time : float
+        Ts, s.
+    window : int, optional
+        Window length in samples (default :func:`default_window`).
+    threshold : float
+        Samples count where the windowed field exceeds this fraction of its peak.
+    stride : int, optional
+        Use every ``stride``-th window (default ``window // 8``): neighbouring windows
+        share almost all their samples, so this costs little precision and saves time.
+
+    Returns
+    -------
+    dict of arrays shaped (...): ``half_bandwidth``, ``detuning`` (rad/s), ``drive_gain``
+    (complex, 1/s; ``2 w12ext`` when calibrated), ``samples_used``, ``residual``.
+    """
+    probe = np.asarray(probe)
+    forward = np.asarray(forward)
+    shape = probe.shape[:-1]
+    window = default_window(1.0 / sample_time) if window is None else int(window)
+    dtype = np.complex64 if probe.dtype == np.complex64 and forward.dtype == np.complex64 else np.complex128
+    p = np.ascontiguousarray(probe.reshape(-1, probe.shape[-1]), dtype=dtype)
+    f = np.ascontiguousarray(forward.reshape(-1, forward.shape[-1]), dtype=dtype)
+    stride = max(1, window // 8) if stride is None else max(1, int(stride))
+    raw = _fit_kernel(p, f, float(sample_time), window, float(threshold), stride)
+    w12, dw = _to_continuous(raw[:, 0], raw[:, 3], sample_time)
+    return {
+        "half_bandwidth": w12.reshape(shape),
+        "detuning": dw.reshape(shape),
+        "drive_gain": (raw[:, 1] + 1j * raw[:, 2]).reshape(shape),
+        "samples_used": np.nan_to_num(raw[:, 4]).astype(int).reshape(shape),
+        "residual": raw[:, 5].reshape(shape),
+    }
+
+
+def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, threshold=0.05):
+    """Intra-pulse half bandwidth ``w12(t)`` and detuning ``dw(t)`` (rad/s), shape (..., n_samples).
+
+    ``drive_gain`` (complex, broadcastable to probe.shape[:-1]) is ``g`` of the cavity
+    equation. Samples where the windowed field is below ``threshold`` of its peak, or too
+    close to the ends for a full window, are NaN.
+    """
+    probe = np.asarray(probe, dtype=np.complex128)
+    forward = np.asarray(forward, dtype=np.complex128)
+    window = default_window(1.0 / sample_time) if window is None else int(window)
+    half = window // 2
+    n = probe.shape[-1]
+    kernel = np.ones(window) / window
+    cs_v = np.cumsum(np.concatenate([np.zeros(probe.shape[:-1] + (1,)), probe], axis=-1), axis=-1)
+    cs_f = np.cumsum(np.concatenate([np.zeros(forward.shape[:-1] + (1,)), forward], axis=-1), axis=-1)
+    k = np.arange(half, n - half)
+    vbar = (cs_v[..., k + half] - cs_v[..., k - half]) / window
+    fbar = (cs_f[..., k + half] - cs_f[..., k - half]) / window
+    d = (probe[..., k + half] - probe[..., k - half]) / (window * sample_time)
+    g = np.asarray(drive_gain)[..., None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = (d - g * fbar) / vbar
+        lam = np.log1p(ratio * sample_time) / sample_time
+    peak = np.max(np.abs(vbar), axis=-1, keepdims=True)
+    lam = np.where(np.abs(vbar) > threshold * peak, lam, np.nan)
+    w12 = np.full(probe.shape, np.nan)
+    dw = np.full(probe.shape, np.nan)
+    w12[..., k] = -lam.real
+    dw[..., k] = lam.imag
+    del kernel
+    return w12, dw

@@ -1,0 +1,151 @@
+"""identify(): physics and inverse estimators, detuning independence, calibration, statuses."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from socc import PulseBatch
+from socc.cavity import Station, StationConfig, simulate_cavity
+from socc.cavity.scenarios import records_to_batch
+from socc.errors import IdentificationError
+from socc.sysid import calibrate, identify, inverse_traces, physics_fit
+
+TS = 1e-6
+EXT = 888.0
+
+
+def _drive(n_cav=1):
+    f = np.r_[np.zeros(20), np.full(750, 24.0), np.full(650, 12.0), np.zeros(400)] + 0j
+    return np.tile(f, (n_cav, 1))
+
+
+def test_physics_fit_is_exact_on_noise_free_constant_cavity():
+    forward = _drive(3)
+    w12 = np.array([[880.0], [950.0], [1300.0]])
+    dw = np.array([[0.0], [2 * np.pi * 80], [-2 * np.pi * 300]])
+    probe = simulate_cavity(forward, w12, dw, EXT, TS)
+    fit = physics_fit(probe, forward, TS)
+    # the windowed equation is exact for ZOH signals: rounding and the 1e-10 ridge remain
+    assert_allclose(fit["half_bandwidth"], w12[:, 0], rtol=1e-8)
+    assert_allclose(fit["detuning"], dw[:, 0], atol=1e-6)
+    assert_allclose(fit["drive_gain"].real / 2, EXT, rtol=1e-3)  # g_d = g (e^(lambda Ts)-1)/(lambda Ts)
+
+
+def test_inverse_traces_follow_a_half_bandwidth_that_changes_within_the_pulse():
+    forward = _drive()
+    w12 = np.full(forward.shape, 900.0)
+    w12[:, 1000:] = 1400.0  # a quench zone appears at 1000 us
+    dw = 2 * np.pi * 150 * np.sin(np.linspace(0, 4, forward.shape[-1]))[None]
+    probe = simulate_cavity(forward, w12, dw, EXT, TS)
+    trace_w12, trace_dw = inverse_traces(probe, forward, TS, 2 * EXT)
+    # away from the step (one window) the trace is the true value within 0.5 %
+    assert_allclose(trace_w12[0, 200:980], 900.0, rtol=5e-3)
+    assert_allclose(trace_w12[0, 1030:1400], 1400.0, rtol=5e-3)
+    assert_allclose(trace_dw[0, 200:980], dw[0, 200:980], atol=0.01 * 2 * np.pi * 150 + 5)
+
+
+@pytest.fixture(scope="module")
+def lorentz_batch():
+    """Piezo off at 20 MV/m: the detuning swings by about 400 Hz within the pulse; tuners +/-100 Hz."""
+    rng = np.random.default_rng(5)
+    config = StationConfig.tesla(16, rng, quench_limit=np.full(16, 45.0), piezo_efficiency=0.0,
+                                 tuner_offset_hz=100.0)
+    station = Station(config, rng)
+    records = [station.step(np.full(16, 20.0)) for _ in range(9)]
+    truth = np.stack([r.half_bandwidth_hz for r in records[3:]])
+    return records_to_batch(records[3:], config), truth
+
+
+def test_detuning_swing_does_not_bias_physics_and_inverse(lorentz_batch):
+    batch, truth = lorentz_batch
+    swing = identify(batch, "inverse", keep_traces=True).extra["detuning_trace"][..., 100:1400] / (2 * np.pi)
+    assert np.nanmean(np.nanmax(swing, -1) - np.nanmin(swing, -1)) > 350
+    for method in ("physics", "inverse"):
+        error = identify(batch, method).half_bandwidth / (2 * np.pi) - truth
+        assert np.max(np.abs(error)) < 0.5, method
+
+
+def test_constant_coefficient_models_are_biased_by_the_same_pulses(lorentz_batch):
+    batch, truth = lorentz_batch
+    physics = np.abs(np.mean(identify(batch, "physics").half_bandwidth / (2 * np.pi) - truth))
+    greybox = np.abs(np.mean(identify(batch.select(slice(0, 2)), "greybox").half_bandwidth / (2 * np.pi)
+                             - truth[:2]))
+    assert greybox > 10 * max(physics, 0.5)
+
+
+def test_calibration_recovers_mixed_forward_and_reflected(rng):
+    forward = _drive(2)
+    dw = 2 * np.pi * np.array([[40.0], [-120.0]])
+    probe = simulate_cavity(forward, 900.0, dw, EXT, TS)
+    reflected = probe - forward
+    # couplers with gain, rotation and 10 % directivity leakage
+    fm = (0.8 * np.exp(0.7j)) * forward + (0.1 * np.exp(-0.3j)) * reflected
+    rm = (0.05 * np.exp(1.1j)) * forward + (1.3 * np.exp(-0.4j)) * reflected
+    noise = 1e-4 * 24
+    probe_m = probe + noise * (rng.normal(size=probe.shape) + 1j * rng.normal(size=probe.shape))
+    cal = calibrate(probe_m, fm, rm, TS, external_half_bandwidth=EXT)
+    f_cal, r_cal = cal.apply(fm, rm)
+    # 1e-4 probe noise leaves the coefficients within 0.5 %
+    assert np.max(np.abs(f_cal - forward)) < 5e-3 * 24
+    assert np.all(cal.residual < 1e-3)
+    good = physics_fit(probe_m, f_cal, TS)["half_bandwidth"]
+    assert_allclose(good, 900.0, rtol=2e-3)
+
+
+def test_statuses_for_bad_pulses_and_the_rest_is_scored(rng):
+    forward = _drive(1)[None].repeat(5, axis=0)
+    probe = simulate_cavity(forward, 900.0, 0.0, EXT, TS)
+    probe = probe + 1e-3 * rng.normal(size=probe.shape)
+    probe[1, 0, 500] = np.nan
+    probe[2, 0, 600:700] = probe[2, 0, 600:700].real.clip(max=20.0) + 1j * probe[2, 0, 600:700].imag
+    probe[2, 0].real[probe[2, 0].real > 20.0] = 20.0  # ADC saturation on I
+    forward[3] = 0.0
+    probe[3] = 1e-3 * rng.normal(size=probe[3].shape)
+    batch = PulseBatch(forward, probe, sample_rate_hz=1e6)
+    result = identify(batch, "physics")
+    assert result.status[:, 0].tolist() == ["ok", "invalid", "invalid", "no-rf", "ok"]
+    assert np.isnan(result.half_bandwidth[1:4]).all()
+    assert_allclose(result.half_bandwidth[[0, 4], 0], 900.0, rtol=2e-3)
+
+
+def test_subspace_identification_gives_the_papers_fit_pattern():
+    rng = np.random.default_rng(2)
+    config = StationConfig.tesla(4, rng)
+    station = Station(config, rng)
+    records = [station.step(0.85 * config.quench_limit) for _ in range(3)]
+    result = identify(records_to_batch(records, config), "subspace")
+    assert np.all(result.status == "ok")
+    # in-phase channel well identified, quadrature much worse (paper section III.F)
+    assert np.nanmean(result.fit_prediction[..., 0]) > 95
+    assert np.nanmean(result.fit_prediction[..., 0]) > np.nanmean(result.fit_prediction[..., 1])
+    assert result.extra["model"].A.shape == (3, 4, 2, 2)
+
+
+def test_unknown_method_and_wrong_type_are_refused():
+    with pytest.raises(IdentificationError, match="unknown method"):
+        identify(PulseBatch(np.ones((1, 200)), np.ones((1, 200)), sample_rate_hz=1e6), "magic")
+    with pytest.raises(IdentificationError, match="needs a PulseBatch"):
+        identify(np.ones((1, 200)))
+
+
+def test_real_flash_pulse_after_calibration(shared_data):
+    data = np.load(shared_data / "flash2008" / "flash2008_8cav_pulse.npz")
+    batch = PulseBatch(data["Vfor"].T[None], data["Vc"].T[None], reflected=data["Vref"].T[None],
+                       sample_rate_hz=float(data["fs"]))
+    physics = identify(batch, "physics") .half_bandwidth[0] / (2 * np.pi)
+    raw = identify(batch, "physics", calibration=False).half_bandwidth[0] / (2 * np.pi)
+    # the decay says 216-230 Hz; uncalibrated signals scatter far wider (130-340 Hz)
+    inside = np.abs(physics - 223) < 10
+    assert inside.sum() >= 6, physics
+    assert np.ptp(raw) > 2 * np.ptp(physics[inside])
+
+
+def test_real_processed_pulse_matches_the_reference_traces(shared_data):
+    data = np.load(shared_data / "flash2008" / "cavid_beam_pulse.npz")
+    drive = data["vd"] + data["vdbeam"]
+    trace_w12, trace_dw = inverse_traces(data["vc"][None], drive[None], 1e-6, 2 * float(data["halfbw_decay"]))
+    span = slice(150, 1250)
+    # half bandwidth within 3 % of LLRFLibsPy's reference trace; detuning equal with the
+    # opposite sign convention (LLRFLibsPy: dw = w_RF - w_cavity)
+    assert np.nanmedian(np.abs(trace_w12[0, span] / data["wh_pul"][span] - 1)) < 0.03
+    assert np.nanmedian(np.abs(trace_dw[0, span] + data["dw_pul"][span])) < 2 * np.pi * 15
