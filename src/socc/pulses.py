@@ -33,6 +33,7 @@ def _as_waveform(name: str, value, shape=None) -> np.ndarray:
         array = array.astype(np.complex128)
     elif array.dtype not in (np.complex64, np.complex128):
         array = array.astype(np.complex128)
+    array = np.ascontiguousarray(array)  # time axis last and contiguous: the core's fast path
     if shape is not None and array.shape != shape:
         raise PulseShapeError(f"{name} has shape {array.shape}, expected {shape} like probe")
     if array.shape[-1] < 2:

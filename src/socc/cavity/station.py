@@ -325,7 +325,7 @@ class Station:
             noise, noise_scale, probe_glitch, calibration, timing.rf_start, timing.flattop_end,
         )
 
-        probe, forward, reflected = probe.T, forward.T, reflected.T
+        probe, forward, reflected = (np.ascontiguousarray(x.T) for x in (probe, forward, reflected))
         label = label_from_q0(q0_min)
         faulted = (fault_names != "") & (label == 0)
         label[faulted] = 5

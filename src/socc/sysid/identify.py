@@ -37,7 +37,7 @@ from ..errors import IdentificationError
 from ..pulses import PulseBatch
 from .calibration import calibrate, rf_windows
 from .physics import inverse_traces, physics_fit
-from .pulse_status import STATUS_OK, pulse_status
+from .pulse_status import STATUS_OK, pulse_status, scan_pulses
 
 __all__ = ["identify", "Identification", "METHODS", "nrmse_fit"]
 
@@ -95,8 +95,11 @@ def _iq(x):
     return np.stack([x.real, x.imag], axis=-2)
 
 
-def _complex_model_outputs(probe, forward, lam, gain, sample_time, start):
-    """Simulation (from V[start]) and one-step prediction of ``dV/dt = lam V + g F`` (exact ZOH)."""
+def _complex_model_outputs(probe, forward, lam, gain, sample_time):
+    """Simulation (from the measured V[0]) and one-step prediction of ``dV/dt = lam V + g F``.
+
+    Both use the exact ZOH discretisation; one compiled call simulates the whole batch.
+    """
     from ..cavity._kernels import cavity_zoh
 
     n = probe.shape[-1]
@@ -105,21 +108,17 @@ def _complex_model_outputs(probe, forward, lam, gain, sample_time, start):
         b = np.where(np.abs(lam) > 0, (p - 1) / lam, sample_time) * gain
     prediction = np.full(probe.shape, np.nan + 0j)
     prediction[..., 1:] = p[..., None] * probe[..., :-1] + b[..., None] * forward[..., :-1]
-    simulation = np.full(probe.shape, np.nan + 0j)
-    flat_v = probe.reshape(-1, n)
-    flat_f = (forward * gain[..., None]).reshape(-1, n)
-    flat_lam = lam.reshape(-1)
-    s = np.broadcast_to(start, probe.shape[:-1]).reshape(-1)
-    out = simulation.reshape(-1, n)
-    for i in range(flat_v.shape[0]):
-        if not np.isfinite(flat_lam[i]) or not np.all(np.isfinite(flat_f[i])):
-            continue
-        k0 = int(s[i])
-        seg = cavity_zoh(np.ascontiguousarray(flat_f[i:i + 1, k0:]), np.full((1, n - k0), -flat_lam[i].real),
-                         np.full((1, n - k0), flat_lam[i].imag), np.array([0.5]), sample_time,
-                         np.array([flat_v[i, k0]]))
-        out[i, k0:] = seg[0]
-    return simulation.reshape(probe.shape), prediction
+    finite = np.isfinite(lam) & np.isfinite(gain)
+    lam_ok = np.where(finite, lam, 0.0)
+    drive = np.where(finite[..., None], forward * np.where(finite, gain, 0.0)[..., None], 0.0)
+    flat = lambda x: np.ascontiguousarray(x.reshape(-1, n))
+    rate = np.broadcast_to(-lam_ok.real[..., None], probe.shape)
+    detune = np.broadcast_to(lam_ok.imag[..., None], probe.shape)
+    simulation = cavity_zoh(flat(drive.astype(np.complex128)), flat(rate), flat(detune),
+                            np.full(drive.size // n, 0.5), sample_time,
+                            np.ascontiguousarray(probe[..., 0].reshape(-1))).reshape(probe.shape)
+    simulation[~finite] = np.nan
+    return simulation, prediction
 
 
 def _fits(probe, simulation, prediction, mask):
@@ -141,9 +140,11 @@ def _prepare_forward(batch, calibration):
     if calibration is False or batch.reflected is None:
         return forward, None
     if calibration == "auto":
+        sub = slice(None, None, 7)  # a sample in seven is plenty to see a 2 % mismatch
         with np.errstate(all="ignore"):
-            mismatch = np.sqrt(np.nanmean(np.abs(batch.probe - batch.forward - batch.reflected) ** 2, -1)
-                               / np.nanmean(np.abs(batch.probe) ** 2, -1))
+            mismatch = np.sqrt(np.nanmean(np.abs(batch.probe[..., sub] - batch.forward[..., sub]
+                                                 - batch.reflected[..., sub]) ** 2, -1)
+                               / np.nanmean(np.abs(batch.probe[..., sub]) ** 2, -1))
         if not np.nanmax(mismatch, initial=0.0) > 0.02:
             return forward, None
     amplitude = np.abs(np.nan_to_num(batch.forward))
@@ -155,7 +156,7 @@ def _prepare_forward(batch, calibration):
 
 
 def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", decimation=None,
-             block_rows=10, order=2, window=None, drive_gain=None, keep_traces=False) -> Identification:
+             block_rows=10, order=2, window=None, drive_gain=None, keep_traces=False, fits=True) -> Identification:
     """Identify every (pulse, cavity) of ``batch`` with one of ``METHODS``.
 
     Parameters
@@ -175,19 +176,27 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
         Known drive gain for ``inverse`` (broadcast to (n_pulses, n_cavities)).
     keep_traces : bool
         Keep the intra-pulse traces of ``inverse`` in ``extra``.
+    fits : bool
+        Compute the fit to prediction and to simulation (default True; a detector that
+        needs only the eigenvalues saves the simulation).
     """
     if not isinstance(batch, PulseBatch):
         raise IdentificationError(f"identify needs a PulseBatch, got {type(batch).__name__}")
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; expected one of {METHODS}")
-    status = pulse_status(batch.probe, batch.forward)
+    scan = scan_pulses(batch.probe, batch.forward)
+    status = pulse_status(batch.probe, batch.forward, scan=scan)
     ok = status == STATUS_OK
-    probe = np.where(ok[..., None], batch.probe, 0).astype(np.complex128)
     forward, cal = _prepare_forward(batch, calibration)
-    forward = np.where(ok[..., None], forward, 0).astype(np.complex128)
+    if ok.all():
+        probe = batch.probe
+    else:  # bad pulses become zeros: no estimator reads NaN, their results are masked below
+        probe = np.where(ok[..., None], batch.probe, 0)
+        forward = np.where(ok[..., None], forward, 0)
     ts = batch.sample_time
-    on, _ = rf_windows(np.where(ok[..., None], forward, 0))
-    start = np.argmax(on, axis=-1)
+    start, stop = scan[4], scan[5]
+    index = np.arange(batch.n_samples)
+    on = (index >= start[..., None]) & (index < stop[..., None])
     record = np.arange(batch.n_samples) >= start[..., None]
     extra = {}
     if cal is not None:
@@ -214,12 +223,16 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
                 extra["half_bandwidth_trace"], extra["detuning_trace"] = trace_w12, trace_dw
             gain = g
         lam = -w12 + 1j * dw
-        simulation, prediction = _complex_model_outputs(probe, forward, lam, gain, ts, start)
-        fit_prediction, fit_simulation = _fits(probe, simulation, prediction, record)
+        if fits:
+            simulation, prediction = _complex_model_outputs(probe, forward, lam, gain, ts)
+            fit_prediction, fit_simulation = _fits(probe, simulation, prediction, record)
+        else:
+            fit_prediction = np.full(status.shape + (2,), np.nan)
+            fit_simulation = fit_prediction.copy()
         eigenvalues = _pair(w12, dw)
     else:
         eigenvalues, w12, dw, fit_prediction, fit_simulation, model = _subspace(
-            probe, forward, ts, start, ok, decimation, block_rows, order)
+            probe, forward, ts, start, ok, decimation, block_rows, order, fits)
         gain = np.full(status.shape, np.nan + 0j)
         extra["model"] = model
     bad = ~ok | ~np.isfinite(w12)
@@ -244,7 +257,7 @@ def _decimate(x, q, start):
     return seg.reshape(seg.shape[:-1] + (n_blocks, q)).mean(-1), s0
 
 
-def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order):
+def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits=True):
     from .regression import estimate_initial_state
     from .subspace import minimum_samples, moesp
 
@@ -256,7 +269,7 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order):
         raise IdentificationError(
             f"after decimation by {q} only {v.shape[-1]} samples remain; {block_rows} block rows need {needed}")
     u, y = _iq(f), _iq(v)
-    model = moesp(u, y, order=order, block_rows=block_rows, sample_time=q * ts)
+    model = moesp(u, y, order=order, block_rows=block_rows, sample_time=q * ts, input_matrices=fits)
     eig = model.eigenvalues()
     # lambda_1 has the larger imaginary part
     order_idx = np.argsort(-eig.imag, axis=-1)
@@ -270,7 +283,7 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order):
     valid = model.valid & ok
     fit_p = np.full(ok.shape + (2,), np.nan)
     fit_s = np.full(ok.shape + (2,), np.nan)
-    if np.any(valid):
+    if fits and np.any(valid):
         idx = np.nonzero(valid)
         sub = lambda a: a[idx]
         from .model import StateSpaceModel

@@ -210,6 +210,42 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
     }
 
 
+@njit(cache=True)
+def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw):
+    batch, n = probe.shape
+    half = window // 2
+    inv_w = 1.0 / window
+    scale = 1.0 / (window * sample_time)
+    for b in range(batch):
+        peak = 0.0
+        sv = 0j
+        for j in range(window):
+            sv += probe[b, j]
+        # first pass: peak of the windowed field
+        s = sv
+        for k in range(half, n - half):
+            a = abs(s * inv_w)
+            if a > peak:
+                peak = a
+            if k + half < n:
+                s += probe[b, k + half] - probe[b, k - half]
+        limit = threshold * peak
+        sf = 0j
+        for j in range(window):
+            sf += forward[b, j]
+        g = gain[b]
+        for k in range(half, n - half):
+            vbar = sv * inv_w
+            if abs(vbar) > limit and k + half < n and peak > 0:
+                ratio = ((probe[b, k + half] - probe[b, k - half]) * scale - g * sf * inv_w) / vbar
+                lam = np.log(1.0 + ratio * sample_time) / sample_time
+                w12[b, k] = -lam.real
+                dw[b, k] = lam.imag
+            if k + half < n:
+                sv += probe[b, k + half] - probe[b, k - half]
+                sf += forward[b, k + half] - forward[b, k - half]
+
+
 def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, threshold=0.05):
     """Intra-pulse half bandwidth ``w12(t)`` and detuning ``dw(t)`` (rad/s), shape (..., n_samples).
 
@@ -217,27 +253,15 @@ def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, thre
     equation. Samples where the windowed field is below ``threshold`` of its peak, or too
     close to the ends for a full window, are NaN.
     """
-    probe = np.asarray(probe, dtype=np.complex128)
-    forward = np.asarray(forward, dtype=np.complex128)
+    probe = np.asarray(probe)
+    forward = np.asarray(forward)
+    shape, n = probe.shape[:-1], probe.shape[-1]
     window = default_window(1.0 / sample_time) if window is None else int(window)
-    half = window // 2
-    n = probe.shape[-1]
-    kernel = np.ones(window) / window
-    cs_v = np.cumsum(np.concatenate([np.zeros(probe.shape[:-1] + (1,)), probe], axis=-1), axis=-1)
-    cs_f = np.cumsum(np.concatenate([np.zeros(forward.shape[:-1] + (1,)), forward], axis=-1), axis=-1)
-    k = np.arange(half, n - half)
-    vbar = (cs_v[..., k + half] - cs_v[..., k - half]) / window
-    fbar = (cs_f[..., k + half] - cs_f[..., k - half]) / window
-    d = (probe[..., k + half] - probe[..., k - half]) / (window * sample_time)
-    g = np.asarray(drive_gain)[..., None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = (d - g * fbar) / vbar
-        lam = np.log1p(ratio * sample_time) / sample_time
-    peak = np.max(np.abs(vbar), axis=-1, keepdims=True)
-    lam = np.where(np.abs(vbar) > threshold * peak, lam, np.nan)
-    w12 = np.full(probe.shape, np.nan)
-    dw = np.full(probe.shape, np.nan)
-    w12[..., k] = -lam.real
-    dw[..., k] = lam.imag
-    del kernel
-    return w12, dw
+    dtype = np.complex64 if probe.dtype == np.complex64 and forward.dtype == np.complex64 else np.complex128
+    p = np.ascontiguousarray(probe.reshape(-1, n), dtype=dtype)
+    f = np.ascontiguousarray(forward.reshape(-1, n), dtype=dtype)
+    gain = np.ascontiguousarray(np.broadcast_to(np.asarray(drive_gain, np.complex128), shape).reshape(-1))
+    w12 = np.full(p.shape, np.nan)
+    dw = np.full(p.shape, np.nan)
+    _inverse_kernel(p, f, float(sample_time), window, float(threshold), gain, w12, dw)
+    return w12.reshape(probe.shape), dw.reshape(probe.shape)

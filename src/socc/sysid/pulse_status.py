@@ -5,44 +5,116 @@
   ADC in saturation gives).
 * ``no-rf``: the probe never exceeds ``min_field`` MV/m or the forward ``min_forward`` MV/m
   (RF off, cavity detuned out).
+
+One compiled pass per waveform also finds the RF window (steepest rise and fall of
+``|forward|``, robust to directivity leakage) used by the estimators.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-__all__ = ["pulse_status", "STATUS_OK", "STATUS_NO_RF", "STATUS_INVALID"]
+__all__ = ["pulse_status", "scan_pulses", "STATUS_OK", "STATUS_NO_RF", "STATUS_INVALID"]
 
 STATUS_OK, STATUS_NO_RF, STATUS_INVALID = "ok", "no-rf", "invalid"
 
 
-def _longest_run_at_extreme(x, run):
-    """True where a real array (..., n) holds its max or min for >= run consecutive samples."""
-    out = np.zeros(x.shape[:-1], bool)
-    for extreme in (np.max(x, axis=-1, keepdims=True), np.min(x, axis=-1, keepdims=True)):
-        at = x == extreme
-        if run <= 1:
-            out |= at.any(-1)
+@njit(cache=True, inline="always")
+def _track(value, extreme, run, best, sign):
+    """Running extreme (max for sign=1, min for -1) and the longest run of samples equal to it."""
+    if sign * value > sign * extreme:
+        return value, 1, 1
+    if value == extreme:
+        run += 1
+        return extreme, run, max(best, run)
+    return extreme, 0, best
+
+
+@njit(cache=True)
+def _scan(probe, forward, clip_run):
+    batch, n = probe.shape
+    finite = np.ones(batch, np.bool_)
+    clipped = np.zeros(batch, np.bool_)
+    peak_v = np.zeros(batch)
+    peak_f = np.zeros(batch)
+    start = np.zeros(batch, np.int64)
+    stop = np.full(batch, n, np.int64)
+    for b in range(batch):
+        e0, r0, b0 = -np.inf, 0, 0
+        e1, r1, b1 = np.inf, 0, 0
+        e2, r2, b2 = -np.inf, 0, 0
+        e3, r3, b3 = np.inf, 0, 0
+        prev = 0.0
+        rise = 0.0
+        for k in range(n):
+            v = probe[b, k]
+            f = forward[b, k]
+            check = v.real + v.imag + f.real + f.imag
+            if not (check - check == 0.0):  # NaN or Inf somewhere
+                finite[b] = False
+                break
+            a = v.real * v.real + v.imag * v.imag
+            if a > peak_v[b]:
+                peak_v[b] = a
+            af = f.real * f.real + f.imag * f.imag
+            if af > peak_f[b]:
+                peak_f[b] = af
+            if k > 0:
+                step = abs(af - prev)
+                if step > rise:
+                    rise = step
+            prev = af
+            e0, r0, b0 = _track(v.real, e0, r0, b0, 1.0)
+            e1, r1, b1 = _track(v.real, e1, r1, b1, -1.0)
+            e2, r2, b2 = _track(v.imag, e2, r2, b2, 1.0)
+            e3, r3, b3 = _track(v.imag, e3, r3, b3, -1.0)
+        if not finite[b]:
             continue
-        # a run of `run` equal samples: the windowed sum reaches `run`
-        cs = np.cumsum(at, axis=-1, dtype=np.int32)
-        windowed = cs[..., run - 1:] - np.concatenate([np.zeros(cs.shape[:-1] + (1,), np.int32), cs[..., :-run]], -1)
-        out |= np.any(windowed >= run, axis=-1) & (np.abs(extreme[..., 0]) > 0)
-    return out
+        # a zero extreme is not a saturation (e.g. an exactly real, noise-free signal)
+        clipped[b] = ((b0 >= clip_run and e0 != 0.0) or (b1 >= clip_run and e1 != 0.0)
+                      or (b2 >= clip_run and e2 != 0.0) or (b3 >= clip_run and e3 != 0.0))
+        # RF window: the first strong rise and the last strong fall of |F| (a fill/flattop
+        # step is a fall too, but not the last one)
+        big = 0.3 * np.sqrt(rise)
+        prev = abs(forward[b, 0])
+        first = -1
+        last = -1
+        for k in range(1, n):
+            af = abs(forward[b, k])
+            if first < 0 and af - prev > big:
+                first = k
+            if prev - af > big:
+                last = k
+            prev = af
+        f0 = forward[b, 0]
+        start[b] = 0 if (first < 0 or f0.real * f0.real + f0.imag * f0.imag > 0.09 * peak_f[b]) else first
+        stop[b] = last if last > start[b] else n
+    return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
 
 
-def pulse_status(probe, forward, *, min_field=0.5, min_forward=0.05, clip_run=4):
-    """Status string per pulse and cavity, shape ``probe.shape[:-1]``."""
+def scan_pulses(probe, forward, *, clip_run=4):
+    """One pass over every waveform: finite, clipped, peak |V|, peak |F|, RF start and stop.
+
+    Arrays (..., n_samples) in, arrays (...) out.
+    """
     probe = np.asarray(probe)
     forward = np.asarray(forward)
-    finite = np.all(np.isfinite(probe), axis=-1) & np.all(np.isfinite(forward), axis=-1)
-    status = np.full(probe.shape[:-1], STATUS_OK, dtype=object)
-    with np.errstate(invalid="ignore"):
-        peak_field = np.nanmax(np.abs(probe), axis=-1) if probe.size else np.zeros(probe.shape[:-1])
-        peak_forward = np.nanmax(np.abs(forward), axis=-1) if forward.size else np.zeros(probe.shape[:-1])
-    status[(peak_field < min_field) | (peak_forward < min_forward)] = STATUS_NO_RF
-    clean = np.where(np.isfinite(probe), probe, 0)
-    clipped = _longest_run_at_extreme(clean.real, clip_run) | _longest_run_at_extreme(clean.imag, clip_run)
-    status[clipped & (peak_field >= min_field)] = STATUS_INVALID
+    shape, n = probe.shape[:-1], probe.shape[-1]
+    if probe.dtype not in (np.complex64, np.complex128):
+        probe = probe.astype(np.complex128)
+    if forward.dtype not in (np.complex64, np.complex128):
+        forward = forward.astype(np.complex128)
+    out = _scan(np.ascontiguousarray(probe.reshape(-1, n)), np.ascontiguousarray(forward.reshape(-1, n)),
+                int(clip_run))
+    return tuple(x.reshape(shape) for x in out)
+
+
+def pulse_status(probe, forward, *, min_field=0.5, min_forward=0.05, clip_run=4, scan=None):
+    """Status string per pulse and cavity, shape ``probe.shape[:-1]``."""
+    finite, clipped, peak_v, peak_f, _, _ = scan_pulses(probe, forward, clip_run=clip_run) if scan is None else scan
+    status = np.full(finite.shape, STATUS_OK, dtype="<U7")
+    status[(peak_v < min_field) | (peak_f < min_forward)] = STATUS_NO_RF
+    status[clipped & (peak_v >= min_field)] = STATUS_INVALID
     status[~finite] = STATUS_INVALID
-    return status.astype(str)
+    return status

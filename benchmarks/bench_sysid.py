@@ -1,0 +1,218 @@
+"""Identification speed and accuracy against SLICOT (ctrlsys), SIPPY, nfoursid and llrflibs.
+
+Run: python benchmarks/bench_sysid.py        (about two minutes; single-threaded BLAS)
+
+Data: simulated 32-cavity station pulses, 1820 samples at 1 MHz, probe and forward noise 1e-3
+of full scale, seeds the tests never use.
+"""
+
+from __future__ import annotations
+
+import time
+
+from _report import single_thread, write_section
+
+single_thread()
+
+import numpy as np  # noqa: E402
+
+from socc.cavity import Station, StationConfig  # noqa: E402
+from socc.cavity.scenarios import records_to_batch  # noqa: E402
+from socc.sysid import identify, moesp, physics_fit  # noqa: E402
+
+BLOCK_ROWS, ORDER = 10, 2
+
+
+def station_pulses(n_pulses, seed=9001, noise=1e-3):
+    rng = np.random.default_rng(seed)
+    config = StationConfig.tesla(32, rng, probe_noise=noise, forward_noise=noise)
+    station = Station(config, rng)
+    records = [station.step(0.85 * config.quench_limit) for _ in range(n_pulses + 2)][2:]
+    truth = np.stack([r.half_bandwidth_hz for r in records])
+    return records_to_batch(records, config), truth
+
+
+def _rate(function, count, repeat=3):
+    function()  # warm-up (numba compilation, allocator)
+    best = np.inf
+    for _ in range(repeat):
+        start = time.perf_counter()
+        function()
+        best = min(best, time.perf_counter() - start)
+    return count / best, best
+
+
+def subspace_rows(batch):
+    u = np.stack([batch.forward.real, batch.forward.imag], axis=-2).reshape(-1, 2, batch.n_samples)
+    y = np.stack([batch.probe.real, batch.probe.imag], axis=-2).reshape(-1, 2, batch.n_samples)
+    n = u.shape[0]
+    rows = []
+
+    def socc_run(**kw):
+        out = []
+        for s in range(0, n, 64):
+            out.append(moesp(u[s:s + 64], y[s:s + 64], order=ORDER, block_rows=BLOCK_ROWS, sample_time=1e-6, **kw))
+        return out
+
+    rate_ac, _ = _rate(lambda: socc_run(input_matrices=False), n)
+    rate_all, _ = _rate(lambda: socc_run(), n)
+    ours = np.concatenate([m.eigenvalues() for m in socc_run(input_matrices=False)])
+    result = {"socc_ac": rate_ac, "socc_all": rate_all}
+    try:
+        import ctrlsys
+    except ImportError:
+        ctrlsys = None
+    if ctrlsys is not None:
+        m_sub = min(n, 300)
+        uf = [np.asfortranarray(u[i].T) for i in range(m_sub)]
+        yf = [np.asfortranarray(y[i].T) for i in range(m_sub)]
+
+        def slicot(job, jobck):
+            eig = []
+            for i in range(m_sub):
+                _, r, _, _, info = ctrlsys.ib01ad("M", "C", "N", "O", "N", "N", BLOCK_ROWS, 2, 2, uf[i], yf[i], 0.0, -1.0)
+                out = ctrlsys.ib01bd("C", job, jobck, BLOCK_ROWS, ORDER, 2, 2, batch.n_samples, r, 0.0)
+                eig.append(np.linalg.eigvals(out[0]))
+            return eig
+
+        result["slicot_ac"], _ = _rate(lambda: slicot("C", "N"), m_sub, repeat=2)
+        result["slicot_all"], _ = _rate(lambda: slicot("A", "K"), m_sub, repeat=2)
+        theirs = np.log(np.array(slicot("C", "N")).astype(complex)) / 1e-6
+        theirs = np.sort_complex(theirs)
+        mine = np.sort_complex(ours[:m_sub])
+        result["eig_error"] = float(np.max(np.abs(mine - theirs) / np.abs(theirs)))
+    try:
+        import pandas as pd
+        from nfoursid.nfoursid import NFourSID
+
+        def nfour():
+            for i in range(2):
+                frame = pd.DataFrame({"u0": u[i, 0], "u1": u[i, 1], "y0": y[i, 0], "y1": y[i, 1]})
+                model = NFourSID(frame, output_columns=["y0", "y1"], input_columns=["u0", "u1"],
+                                 num_block_rows=BLOCK_ROWS)
+                model.subspace_identification()
+                model.system_identification(rank=ORDER)
+
+        result["nfoursid"], _ = _rate(nfour, 2, repeat=1)
+    except ImportError:
+        pass
+    try:
+        from sippy_unipi import system_identification
+
+        def sippy():
+            for i in range(5):
+                system_identification(y[i], u[i], "N4SID", SS_fixed_order=ORDER, SS_f=BLOCK_ROWS, SS_p=BLOCK_ROWS)
+
+        result["sippy"], _ = _rate(sippy, 5, repeat=1)
+    except ImportError:
+        pass
+    return result
+
+
+def physics_rows(batch, truth):
+    p = batch.probe.astype(np.complex64)
+    f = batch.forward.astype(np.complex64)
+    n = p.shape[0] * p.shape[1]
+    rate, _ = _rate(lambda: physics_fit(p, f, batch.sample_time), n)
+    fit = physics_fit(p, f, batch.sample_time)
+    error = fit["half_bandwidth"] / (2 * np.pi) - truth
+    out = {"physics_rate": rate, "physics_bias": float(np.mean(error)),
+           "physics_spread": float(np.mean(np.std(error, axis=0)))}
+    inv = identify(batch, "inverse")
+    err_inv = inv.half_bandwidth / (2 * np.pi) - truth
+    out["inverse_bias"], out["inverse_spread"] = float(np.mean(err_inv)), float(np.mean(np.std(err_inv, axis=0)))
+    sub = identify(batch, "subspace")
+    err_sub = sub.half_bandwidth / (2 * np.pi) - truth
+    out["subspace_bias"], out["subspace_spread"] = float(np.nanmean(err_sub)), float(np.nanmean(np.nanstd(err_sub, axis=0)))
+    try:
+        from llrflibs.rf_sysid import cav_par_pulse, half_bw_decay
+    except ImportError:
+        return out
+    t = StationConfig.tesla(1).timing
+    decay = (t.flattop_end + 5, batch.n_samples - 5)
+    amp = np.abs(batch.probe)
+    m = min(p.shape[0], 10)
+
+    def decay_fit():
+        return np.array([[half_bw_decay(amp[i, c], decay[0], decay[1], batch.sample_time)[1]
+                          for c in range(batch.n_cavities)] for i in range(m)])
+
+    out["llrf_decay_rate"], _ = _rate(decay_fit, m * batch.n_cavities, repeat=1)
+    err_decay = decay_fit() / (2 * np.pi) - truth[:m]
+    out["llrf_decay_bias"], out["llrf_decay_spread"] = float(np.mean(err_decay)), float(np.mean(np.std(err_decay, axis=0)))
+
+    def intra():
+        for i in range(m):
+            for c in range(batch.n_cavities):
+                cav_par_pulse(batch.probe[i, c], batch.forward[i, c], 2 * np.pi * 141.0, batch.sample_time)
+
+    out["llrf_pulse_rate"], _ = _rate(intra, m * batch.n_cavities, repeat=1)
+    return out
+
+
+def station_latency(batch):
+    one = batch.select(0)
+    rows = {}
+    for method in ("physics", "inverse", "subspace"):
+        _, seconds = _rate(lambda: identify(one, method), 1, repeat=5)
+        rows[method] = seconds * 1e3
+    return rows
+
+
+def main():
+    batch, truth = station_pulses(40)
+    sub = subspace_rows(batch.select(slice(0, 16)))
+    phys = physics_rows(batch, truth)
+    latency = station_latency(batch)
+    ratio = lambda ours, key: f"{ours / sub[key]:.1f}x" if key in sub else "n/a"
+    lines = [
+        "## Identification (`benchmarks/bench_sysid.py`)",
+        "",
+        "Subspace identification on raw 1820-sample cavity pulses (2 inputs, 2 outputs, order 2,",
+        "10 block rows), pulses per second on one core:",
+        "",
+        "| implementation | what | pulses/s | vs SLICOT |",
+        "| --- | --- | ---: | ---: |",
+        f"| socc `moesp` (batched) | A, C, singular values (eigenvalues) | {sub['socc_ac']:,.0f} | {ratio(sub['socc_ac'], 'slicot_ac')} |",
+        f"| socc `moesp` (batched) | A, B, C, D, covariances, K | {sub['socc_all']:,.0f} | {ratio(sub['socc_all'], 'slicot_all')} |",
+    ]
+    if "slicot_ac" in sub:
+        lines += [
+            f"| SLICOT IB01AD+IB01BD (ctrlsys), METH=M/C, ALG=C | A, C | {sub['slicot_ac']:,.0f} | 1.0x |",
+            f"| SLICOT IB01AD+IB01BD (ctrlsys), JOB=A, JOBCK=K | A, B, C, D, K | {sub['slicot_all']:,.0f} | 1.0x |",
+        ]
+    if "sippy" in sub:
+        lines.append(f"| SIPPY `N4SID` | A, B, C, D, K | {sub['sippy']:,.1f} | |")
+    if "nfoursid" in sub:
+        lines.append(f"| nfoursid | A, B, C, D, K | {sub['nfoursid']:,.1f} | |")
+    if "eig_error" in sub:
+        lines += ["", f"Largest relative difference of socc's eigenvalues from SLICOT's on these pulses: "
+                      f"{sub['eig_error']:.1e}."]
+    lines += [
+        "",
+        "Half bandwidth against the simulator's truth (32 cavities x 40 pulses, noise 1e-3 of full",
+        "scale; bias = mean error, spread = standard deviation per cavity over pulses, averaged):",
+        "",
+        "| estimator | cavity-pulses/s | bias (Hz) | spread (Hz) |",
+        "| --- | ---: | ---: | ---: |",
+        f"| socc `physics` | {phys['physics_rate']:,.0f} | {phys['physics_bias']:+.3f} | {phys['physics_spread']:.3f} |",
+        f"| socc `inverse` (via `identify`) | | {phys['inverse_bias']:+.3f} | {phys['inverse_spread']:.3f} |",
+        f"| socc `subspace` (decimated 16 us, via `identify`) | | {phys['subspace_bias']:+.1f} | {phys['subspace_spread']:.1f} |",
+    ]
+    if "llrf_decay_rate" in phys:
+        lines += [
+            f"| llrflibs `half_bw_decay` (decay fit) | {phys['llrf_decay_rate']:,.0f} | {phys['llrf_decay_bias']:+.3f} | {phys['llrf_decay_spread']:.3f} |",
+            f"| llrflibs `cav_par_pulse` (intra-pulse) | {phys['llrf_pulse_rate']:,.0f} | | |",
+        ]
+    lines += [
+        "",
+        "One station pulse (32 cavities) through `identify`, end to end:",
+        "",
+        "| method | ms per station pulse |",
+        "| --- | ---: |",
+    ] + [f"| {k} | {v:.2f} |" for k, v in latency.items()]
+    write_section("bench_sysid", "\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
