@@ -1,0 +1,119 @@
+"""Every identification method on the real FLASH pulses; writes docs/validation.md.
+
+Run: python benchmarks/validation_flash.py   (needs ../shared/data)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from socc import PulseBatch
+from socc.sysid import identify, inverse_traces, rf_windows
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "flash2008"
+DOC = Path(__file__).resolve().parents[1] / "docs" / "validation.md"
+
+
+def decay_half_bandwidth(probe, forward, ts):
+    amplitude = np.abs(forward) / np.abs(forward).max(-1, keepdims=True)
+    _, decay = rf_windows(amplitude.mean(0))
+    decay &= np.cumsum(decay) > 10
+    v0, v1 = probe[:, :-1], probe[:, 1:]
+    mask = decay[1:] & decay[:-1]
+    z = np.sum(mask * np.conj(v0) * v1, -1) / np.sum(mask * np.abs(v0) ** 2, -1)
+    lam = np.log(z) / ts
+    return -lam.real / (2 * np.pi), lam.imag / (2 * np.pi)
+
+
+def _deviations(estimate, reference, residual, peak_forward):
+    off = np.flatnonzero(np.abs(estimate - reference) > 8)
+    if off.size == 0:
+        return "Every cavity's `physics` estimate is within 8 Hz of its decay fit."
+    items = ", ".join(f"C{i + 1} ({estimate[i] - reference[i]:+.0f} Hz; residual {residual[i]:.0%}, "
+                      f"peak forward {peak_forward[i]:.2f} in file units)" for i in off)
+    return (f"`physics` leaves the decay's value by more than 8 Hz for {items}: channels whose measured "
+            "forward/reflected signals cannot be combined into the probe (large residual) or are tiny. "
+            "The decay fit needs no forward signal and stays right; the in-pulse estimators are only as "
+            "good as the forward calibration.")
+
+
+def main():
+    data = np.load(DATA / "flash2008_8cav_pulse.npz")
+    probe, forward, reflected = data["Vc"].T, data["Vfor"].T, data["Vref"].T
+    ts = 1.0 / float(data["fs"])
+    batch = PulseBatch(forward[None], probe[None], reflected=reflected[None], sample_rate_hz=float(data["fs"]))
+    decay_w12, decay_dw = decay_half_bandwidth(probe, forward, ts)
+    results = {m: identify(batch, m) for m in ("physics", "inverse", "greybox", "subspace")}
+    raw = identify(batch, "physics", calibration=False)
+    cal = results["physics"].extra["calibration"]
+    hz = lambda x: x / (2 * np.pi)
+    lines = [
+        "# Validation on real data",
+        "",
+        "Produced by `python benchmarks/validation_flash.py` from `../shared/data/flash2008` (FLASH, 2008,",
+        "8 cavities of one module, 1 MHz, one RF pulse; LLRFLibsPy example data, BSD-3).",
+        "",
+        "## Half bandwidth (Hz) per cavity",
+        "",
+        "`decay` is the plain decay fit (the reference: 216-230 Hz). The forward and reflected",
+        "signals of this file are not calibrated; every socc method below runs after socc's",
+        "calibration (`socc.sysid.calibrate`), except the row `physics, uncalibrated`.",
+        "",
+        "| method | " + " | ".join(f"C{i + 1}" for i in range(8)) + " |",
+        "| --- | " + " | ".join("---:" for _ in range(8)) + " |",
+        "| decay fit | " + " | ".join(f"{x:.1f}" for x in decay_w12) + " |",
+    ]
+    for name, result in results.items():
+        lines.append(f"| {name} | " + " | ".join(f"{x:.1f}" for x in hz(result.half_bandwidth[0])) + " |")
+    lines.append("| physics, uncalibrated | " + " | ".join(f"{x:.1f}" for x in hz(raw.half_bandwidth[0])) + " |")
+    lines += [
+        "",
+        "Calibration residual `|V - (F + R)|` after the fit (relative RMS): "
+        + ", ".join(f"{x:.3f}" for x in cal.residual[0]) + ".",
+        _deviations(hz(results["physics"].half_bandwidth[0]), decay_w12, cal.residual[0], np.abs(forward).max(-1)),
+        "",
+        "## Detuning (Hz)",
+        "",
+        "| method | " + " | ".join(f"C{i + 1}" for i in range(8)) + " |",
+        "| --- | " + " | ".join("---:" for _ in range(8)) + " |",
+        "| decay (phase slope) | " + " | ".join(f"{x:.1f}" for x in decay_dw) + " |",
+        "| physics (pulse mean) | " + " | ".join(f"{x:.1f}" for x in hz(results['physics'].detuning[0])) + " |",
+        "",
+        "## Fit to prediction and to simulation (%, I / Q), next to the paper",
+        "",
+        "| method | prediction I | prediction Q | simulation I | simulation Q |",
+        "| --- | ---: | ---: | ---: | ---: |",
+        "| paper (section III.F, XFEL data) | 99 | 93 | 96 | 34 |",
+    ]
+    for name, result in results.items():
+        p = np.nanmedian(result.fit_prediction[0], axis=0)
+        s = np.nanmedian(result.fit_simulation[0], axis=0)
+        lines.append(f"| socc {name} (median over cavities) | {p[0]:.1f} | {p[1]:.1f} | {s[0]:.1f} | {s[1]:.1f} |")
+    lines += [
+        "",
+        "The quadrature channel carries little variance on a cavity held near resonance, so its",
+        "NRMSE fit is poor even when the model is right (the paper made the same observation).",
+        "",
+        "## The processed pulse with beam (`cavid_beam_pulse.npz`)",
+        "",
+    ]
+    beam = np.load(DATA / "cavid_beam_pulse.npz")
+    drive = beam["vd"] + beam["vdbeam"]
+    trace_w12, trace_dw = inverse_traces(beam["vc"][None], drive[None], 1e-6, 2 * float(beam["halfbw_decay"]))
+    span = slice(150, 1250)
+    ratio = np.nanmedian(np.abs(trace_w12[0, span] / beam["wh_pul"][span] - 1))
+    dw_diff = np.nanmedian(np.abs(trace_dw[0, span] + beam["dw_pul"][span])) / (2 * np.pi)
+    lines += [
+        f"socc's `inverse_traces` with drive = calibrated drive + beam drive and `g = 2 x {float(beam['halfbw_decay']):.1f} rad/s`",
+        f"against LLRFLibsPy's reference traces over samples 150-1250: half bandwidth median relative",
+        f"difference {ratio:.2%}; detuning median difference {dw_diff:.1f} Hz once the sign convention is",
+        "mapped (LLRFLibsPy's `dw_pul` is `w_RF - w_cavity`, socc's detuning `w_cavity - w_RF`).",
+    ]
+    DOC.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
