@@ -47,7 +47,7 @@ def main():
     decay_w12, decay_dw = decay_half_bandwidth(probe, forward, ts)
     results = {m: identify(batch, m) for m in ("physics", "inverse", "greybox", "subspace")}
     raw = identify(batch, "physics", calibration=False)
-    cal = results["physics"].extra["calibration"]
+    cal = results["physics"].extra["calibration"][1]  # (which entries, Calibration)
     hz = lambda x: x / (2 * np.pi)
     lines = [
         "# Validation on real data",

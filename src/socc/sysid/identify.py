@@ -136,23 +136,33 @@ def _pair(w12, dw):
 
 
 def _prepare_forward(batch, calibration):
+    """Forward signal to use: calibrated where needed (decided per pulse and cavity)."""
     forward = batch.forward
     if calibration is False or batch.reflected is None:
         return forward, None
+    amplitude = np.abs(np.nan_to_num(batch.forward))
+    common = (amplitude / np.maximum(amplitude.max(-1, keepdims=True), 1e-300)).mean(axis=1, keepdims=True)
+    on, decay = rf_windows(common)
     if calibration == "auto":
         sub = slice(None, None, 7)  # a sample in seven is plenty to see a 2 % mismatch
         with np.errstate(all="ignore"):
             mismatch = np.sqrt(np.nanmean(np.abs(batch.probe[..., sub] - batch.forward[..., sub]
                                                  - batch.reflected[..., sub]) ** 2, -1)
                                / np.nanmean(np.abs(batch.probe[..., sub]) ** 2, -1))
-        if not np.nanmax(mismatch, initial=0.0) > 0.02:
-            return forward, None
-    amplitude = np.abs(np.nan_to_num(batch.forward))
-    common = (amplitude / np.maximum(amplitude.max(-1, keepdims=True), 1e-300)).mean(axis=1, keepdims=True)
-    mask = rf_windows(common)
-    cal = calibrate(batch.probe, batch.forward, batch.reflected, batch.sample_time, rf_mask=mask)
-    calibrated, _ = cal.apply(batch.forward, batch.reflected)
-    return calibrated, cal
+        needed = mismatch > 0.02
+    else:
+        needed = np.ones(batch.shape[:2], bool)
+    if not needed.any():
+        return forward, None
+    index = np.nonzero(needed)
+    on_b = np.broadcast_to(on, batch.shape)[index]
+    decay_b = np.broadcast_to(decay, batch.shape)[index]
+    cal = calibrate(batch.probe[index], batch.forward[index], batch.reflected[index], batch.sample_time,
+                    rf_mask=(on_b, decay_b))
+    calibrated, _ = cal.apply(batch.forward[index], batch.reflected[index])
+    forward = forward.copy()
+    forward[index] = calibrated.astype(forward.dtype)
+    return forward, (needed, cal)
 
 
 def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", decimation=None,
@@ -276,8 +286,10 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits
     eig = np.take_along_axis(eig, order_idx, axis=-1)
     w12 = -eig.real.mean(-1)
     # the sign of the detuning from the rotation sense in the output basis (C A C^-1)
+    physical = np.full(model.A.shape, np.nan)
+    finite = np.all(np.isfinite(model.C), axis=(-2, -1)) & np.all(np.isfinite(model.A), axis=(-2, -1))
     with np.errstate(all="ignore"):
-        physical = model.C @ model.A @ np.linalg.pinv(model.C)
+        physical[finite] = model.C[finite] @ model.A[finite] @ np.linalg.pinv(model.C[finite])
     sense = np.sign(physical[..., 1, 0] - physical[..., 0, 1])
     dw = np.abs(eig[..., 0].imag) * np.where(sense == 0, 1, sense)
     valid = model.valid & ok

@@ -1,0 +1,205 @@
+"""`Detector`: learn the nominal reference from the first pulses, then score any batch.
+
+    detector = Detector(method="physics").fit(first_pulses)
+    decisions = detector.score(batch)        # same decisions pulse by pulse or all at once
+
+The residuals follow eq. (6) of the paper, ``r_1 = Re(lambda_1n) - Re(lambda_1)`` and
+``r_2 = Im(lambda_1n) - Im(lambda_1)``, with ``lambda_1 = -w12 + j dw`` for the physics
+method and the identified eigenvalue for ``subspace``/``greybox``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import NotFittedError
+from ..pulses import PulseBatch
+from .artificial import artificial_quench
+from .evaluators import make_evaluator
+from .faults import fault_features, name_faults
+from .features import FEATURE_METHODS, pulse_features
+from .reference import NominalReference
+
+__all__ = ["Detector", "Decisions", "METHODS"]
+
+METHODS = FEATURE_METHODS
+TWO_PI = 2 * np.pi
+
+#: floors of the reference spreads (rad/s unless noted): below them noise is not evidence
+MIN_SPREAD = {
+    "half_bandwidth": TWO_PI * 0.15, "half_bandwidth_late": TWO_PI * 0.15, "half_bandwidth_decay": TWO_PI * 0.15,
+    "eigenvalue_real": TWO_PI * 0.05, "eigenvalue_imag": TWO_PI * 0.05, "inverse_loaded_q": 1e-10,
+    "detuning_step": TWO_PI * 1.0, "glitch": 0.5, "rf_stop": 1.0,
+}
+
+
+@dataclass(frozen=True)
+class Decisions:
+    """Per (pulse, cavity) decisions; arrays shaped (n_pulses, n_cavities).
+
+    Attributes
+    ----------
+    pulse_id : (n_pulses,)
+    cavities : tuple of str
+    alarm : bool
+    status : str, ``ok``, ``reference``, ``no-rf`` or ``invalid``
+    score : float, larger is more anomalous
+    residuals : dict with ``r1``, ``r2`` (rad/s, eq. 6)
+    fault : str, name of a non-quench fault seen ("" where none)
+    eigenvalue : complex, lambda_1 (rad/s)
+    half_bandwidth, detuning : float, rad/s
+    loaded_q : float
+    """
+
+    pulse_id: np.ndarray
+    cavities: tuple
+    alarm: np.ndarray
+    status: np.ndarray
+    score: np.ndarray
+    residuals: dict
+    fault: np.ndarray
+    eigenvalue: np.ndarray
+    half_bandwidth: np.ndarray
+    detuning: np.ndarray
+    loaded_q: np.ndarray
+
+    @property
+    def shape(self):
+        return self.alarm.shape
+
+
+class Detector:
+    """Quench detector of one station (scikit-learn style: parameters in ``__init__``).
+
+    Parameters
+    ----------
+    method : {"physics", "subspace", "greybox", "loaded-q"}
+        Which features are compared with the reference (see :mod:`socc.detect.features`).
+    evaluator : {"threshold", "rule", "svm"} or an evaluator object
+        How residuals become alarms (see :mod:`socc.detect.evaluators`).
+    reference_pulses : int
+        Pulses used to learn the nominal reference (the paper: 50).
+    discriminate : bool
+        Name non-quench faults and keep a quench alarm on such a pulse only when its score
+        is above twice the evaluator's threshold.
+    calibration : "auto", True or False
+        Forward/reflected calibration before identification.
+    evaluator_options : dict
+        Passed to the evaluator (e.g. ``{"threshold": 8.0}``).
+    rng : numpy.random.Generator, optional
+        Jitters the artificial quenches that train the SVM.
+    """
+
+    def __init__(self, method="physics", evaluator="threshold", *, reference_pulses=50, discriminate=True,
+                 calibration="auto", evaluator_options=None, rng=None):
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r}; expected one of {METHODS}")
+        if not isinstance(reference_pulses, (int, np.integer)) or reference_pulses < 5:
+            raise ValueError(f"reference_pulses must be an integer >= 5, got {reference_pulses!r}")
+        self.method = method
+        self.evaluator = evaluator
+        self.reference_pulses = int(reference_pulses)
+        self.discriminate = bool(discriminate)
+        self.calibration = calibration
+        self.evaluator_options = dict(evaluator_options or {})
+        self.rng = rng
+
+    # -- learning -------------------------------------------------------------------------
+    def _feature_dict(self, features):
+        out = dict(features.quench_features())
+        out["eigenvalue_real"] = features.eigenvalue.real
+        out["eigenvalue_imag"] = features.eigenvalue.imag
+        out.update(fault_features(features))
+        return out
+
+    def _residuals(self, features):
+        ref = self.reference_
+        return {"r1": ref.median["eigenvalue_real"] - features.eigenvalue.real,
+                "r2": ref.median["eigenvalue_imag"] - features.eigenvalue.imag}
+
+    def fit(self, batch: PulseBatch) -> "Detector":
+        """Learn the reference from the first ``reference_pulses`` pulses of ``batch``."""
+        if not isinstance(batch, PulseBatch):
+            raise TypeError(f"fit needs a PulseBatch, got {type(batch).__name__}")
+        if batch.n_pulses < self.reference_pulses:
+            raise ValueError(f"fit needs at least {self.reference_pulses} pulses for the reference, "
+                             f"got {batch.n_pulses}")
+        reference_batch = batch.select(slice(0, self.reference_pulses))
+        features = _chunked_features(reference_batch, self.method, self.calibration)
+        valid = features.status == "ok"
+        if not np.all(valid.sum(axis=0) >= 5):
+            bad = [batch.cavities[i] for i in np.flatnonzero(valid.sum(axis=0) < 5)]
+            raise ValueError(f"fewer than 5 usable reference pulses for cavities {bad} (RF off or invalid)")
+        self.reference_ = NominalReference.learn(self._feature_dict(features), valid, MIN_SPREAD)
+        self.sample_time_ = batch.sample_time
+        self.cavities_ = batch.cavities
+        self.reference_ids_ = reference_batch.pulse_id.copy()
+        evaluator = make_evaluator(self.evaluator, **self.evaluator_options)
+        nominal = self._residuals(features)
+        quench = None
+        if getattr(evaluator, "name", "") == "svm":
+            parts = [self._residuals(_chunked_features(artificial_quench(reference_batch, stage, rng=self.rng),
+                                                       self.method, self.calibration))
+                     for stage in (1, 2, 3)]
+            quench = {k: np.concatenate([p[k] for p in parts]) for k in ("r1", "r2")}
+            nominal = {k: np.where(valid, v, np.nan) for k, v in nominal.items()}
+        self.evaluator_ = evaluator.fit(self.reference_, nominal, quench)
+        return self
+
+    # -- scoring --------------------------------------------------------------------------
+    def score(self, batch: PulseBatch, chunk: int = 32) -> Decisions:
+        """Decisions for every (pulse, cavity) of ``batch``.
+
+        The batch is processed ``chunk`` pulses at a time (memory stays bounded); every
+        decision depends on its own pulse and the fitted reference only, so scoring pulse by
+        pulse and scoring a whole archive give identical decisions.
+        """
+        if batch.n_pulses > chunk:
+            parts = [self.score(batch.select(slice(s, s + chunk)), chunk) for s in range(0, batch.n_pulses, chunk)]
+            return _join(parts)
+        if not hasattr(self, "reference_"):
+            raise NotFittedError("this Detector is not fitted; call fit(batch) with the reference pulses first")
+        if batch.cavities != self.cavities_:
+            raise ValueError(f"batch cavities {batch.cavities} differ from the fitted ones {self.cavities_}")
+        features = pulse_features(batch, self.method, calibration=self.calibration)
+        residuals = self._residuals(features)
+        score, alarm = self.evaluator_.evaluate(features, residuals)
+        fault = name_faults(features, self.reference_, batch.sample_time)
+        if self.discriminate:
+            threshold = getattr(self.evaluator_, "threshold", 0.0)
+            alarm = alarm & ((fault == "") | (score > 2 * threshold))
+        status = features.status.astype("<U9")
+        is_reference = np.isin(batch.pulse_id, self.reference_ids_)[:, None] & (status == "ok")
+        status[is_reference] = "reference"
+        alarm = alarm & (status == "ok")
+        return Decisions(pulse_id=batch.pulse_id.copy(), cavities=batch.cavities, alarm=alarm, status=status,
+                         score=np.where(status == "invalid", 0.0, score), residuals=residuals, fault=fault,
+                         eigenvalue=features.eigenvalue, half_bandwidth=features.half_bandwidth,
+                         detuning=features.detuning, loaded_q=features.loaded_q)
+
+
+def _chunked_features(batch, method, calibration, chunk=32):
+    from .features import PulseFeatures
+
+    parts = [pulse_features(batch.select(slice(s, s + chunk)), method, calibration=calibration)
+             for s in range(0, batch.n_pulses, chunk)]
+    if len(parts) == 1:
+        return parts[0]
+    fields = {name: np.concatenate([getattr(p, name) for p in parts])
+              for name in PulseFeatures.__dataclass_fields__ if name != "method"}
+    return PulseFeatures(method=method, **fields)
+
+
+def _join(parts):
+    first = parts[0]
+    fields = {}
+    for name in Decisions.__dataclass_fields__:
+        if name == "cavities":
+            fields[name] = first.cavities
+        elif name == "residuals":
+            fields[name] = {k: np.concatenate([p.residuals[k] for p in parts]) for k in first.residuals}
+        else:
+            fields[name] = np.concatenate([getattr(p, name) for p in parts])
+    return Decisions(**fields)

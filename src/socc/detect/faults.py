@@ -1,0 +1,53 @@
+"""Naming non-quench faults from the pulse features (what trips real stations falsely).
+
+Each test compares a fault-specific feature with the nominal reference:
+
+=====================  ======================================================================
+fault                  evidence
+=====================  ======================================================================
+klystron-dropout       the drive stops more than 10 us before the reference's RF stop
+forward-calibration    the pulse's drive gain differs from the reference by more than 3 %
+                       (or 0.03 rad): the forward signal changed, not the cavity
+detuning-jump          the detuning of the last quarter of the pulse differs from the second
+                       quarter by more than 30 Hz beyond the nominal
+probe-glitch           a probe second difference 25 times above the robust noise level
+=====================  ======================================================================
+
+The ``physics`` features are built to be insensitive to all four (they use the pulse's own
+drive gain, the detuning-free energy balance and outlier-cleaned means), so naming the fault is
+mostly information for the operator; with ``discriminate`` the detector also keeps a quench
+alarm on such a pulse only when its score is well above the threshold.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["fault_features", "name_faults"]
+
+
+def fault_features(features) -> dict:
+    return {
+        "rf_stop": features.rf_stop,
+        "drive_gain": features.drive_gain,
+        "detuning_step": features.detuning_step,
+        "glitch": features.glitch,
+    }
+
+
+def name_faults(features, reference, sample_time) -> np.ndarray:
+    """Name of the fault seen on each (pulse, cavity), "" where none."""
+    names = np.full(features.status.shape, "", dtype="<U20")
+    early = features.rf_stop < reference.median["rf_stop"] - 10e-6 / sample_time
+    with np.errstate(all="ignore"):
+        gain = features.drive_gain / reference.median["drive_gain"]
+        calibration = (np.abs(np.abs(gain) - 1) > 0.03) | (np.abs(np.angle(gain)) > 0.03)
+        step = np.abs(features.detuning_step - reference.median["detuning_step"])
+        jump = step > 2 * np.pi * 30 + 6 * reference.spread["detuning_step"]
+        glitch = features.glitch > np.maximum(25.0, 3 * reference.median["glitch"])
+    names[calibration] = "forward-calibration"
+    names[jump] = "detuning-jump"
+    names[glitch] = "probe-glitch"
+    names[early] = "klystron-dropout"
+    names[features.status != "ok"] = ""
+    return names

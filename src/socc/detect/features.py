@@ -1,0 +1,235 @@
+"""Per-pulse features that the detectors compare with their nominal reference.
+
+One call computes, for every (pulse, cavity), what each detection method needs:
+
+* ``physics`` (default): the intra-pulse half bandwidth ``w12(t)`` of the inverse cavity
+  equation (with the pulse's own drive gain, so a forward-calibration change does not move
+  it), cleaned of outlier samples (a probe glitch), and its ``|V|^2``-weighted means over the
+  RF pulse, over its last quarter (where a quench grows) and over the first 150 us of the
+  decay (where a normal-conducting zone lingers). None of them depends on the detuning.
+* ``subspace`` / ``greybox``: the eigenvalue ``lambda_1`` of the identified model (eq. 6).
+* ``loaded-q``: the loaded quality factor from the decay of the pulse (the current XFEL method).
+
+Fault evidence (used to name non-quench faults) comes with them: the RF stop sample, the
+drive gain, the detuning step within the pulse and the largest equation-error outlier.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..pulses import PulseBatch
+from ..sysid import identify
+from ..sysid.pulse_status import scan_pulses
+
+__all__ = ["PulseFeatures", "pulse_features", "decay_loaded_q", "FEATURE_METHODS"]
+
+FEATURE_METHODS = ("physics", "subspace", "greybox", "loaded-q")
+
+
+@dataclass(frozen=True)
+class PulseFeatures:
+    """Arrays shaped (n_pulses, n_cavities); rad/s unless stated."""
+
+    method: str
+    status: np.ndarray
+    eigenvalue: np.ndarray          # lambda_1 (complex): -w12 + j dw (physics) or identified
+    half_bandwidth: np.ndarray
+    half_bandwidth_late: np.ndarray
+    half_bandwidth_decay: np.ndarray
+    detuning: np.ndarray
+    drive_gain: np.ndarray          # complex
+    loaded_q: np.ndarray
+    rf_stop: np.ndarray             # sample index where the drive stops
+    detuning_step: np.ndarray       # largest change of dw(t) between the two halves of the flattop
+    glitch: np.ndarray              # largest equation-error outlier / robust noise
+
+    def quench_features(self) -> dict:
+        """The features whose increase means a quench, per method."""
+        if self.method == "physics":
+            return {"half_bandwidth": self.half_bandwidth, "half_bandwidth_late": self.half_bandwidth_late,
+                    "half_bandwidth_decay": self.half_bandwidth_decay}
+        if self.method == "loaded-q":
+            return {"inverse_loaded_q": 1.0 / self.loaded_q}
+        return {"half_bandwidth": -self.eigenvalue.real}
+
+
+def decay_loaded_q(probe, stop, sample_time, f0_hz, *, skip=5, length=None):
+    """Loaded Q from the log-amplitude slope of the decay after ``stop`` (batched)."""
+    probe = np.asarray(probe)
+    n = probe.shape[-1]
+    length = int(round(300e-6 / sample_time)) if length is None else int(length)
+    index = np.arange(n)
+    first = stop[..., None] + skip
+    mask = (index >= first) & (index < first + length)
+    amplitude = np.abs(probe)
+    with np.errstate(all="ignore"):
+        mask &= amplitude > 0.05 * np.max(amplitude, axis=-1, keepdims=True)
+        logs = np.log(np.where(mask, amplitude, 1.0))
+        t = index * sample_time
+        w = mask.astype(float)
+        count = w.sum(-1)
+        mt = (w * t).sum(-1) / count
+        ml = (w * logs).sum(-1) / count
+        slope = (w * (t - mt[..., None]) * (logs - ml[..., None])).sum(-1) / (w * (t - mt[..., None]) ** 2).sum(-1)
+        w12 = -slope
+        ql = 2 * np.pi * f0_hz / (2 * w12)
+    return np.where(count >= 10, ql, np.nan)
+
+
+@njit(cache=True)
+def _robust_means(trace, weights, k_sigma):
+    """Per row and weight set: |V|^2-weighted mean of the trace after dropping samples more
+    than ``k_sigma`` robust sigmas (1.4826 MAD) from the median. weights (n_sets, batch, n)."""
+    n_sets, batch, n = weights.shape
+    out = np.full((n_sets, batch), np.nan)
+    buffer = np.empty(n)
+    for s in range(n_sets):
+        for b in range(batch):
+            count = 0
+            for i in range(n):
+                if weights[s, b, i] > 0 and np.isfinite(trace[b, i]):
+                    buffer[count] = trace[b, i]
+                    count += 1
+            if count < 3:
+                continue
+            median = np.median(buffer[:count])
+            for i in range(count):
+                buffer[i] = abs(buffer[i] - median)
+            spread = max(1.4826 * np.median(buffer[:count]), 1e-9)
+            total = 0.0
+            norm = 0.0
+            for i in range(n):
+                w = weights[s, b, i]
+                v = trace[b, i]
+                if w > 0 and np.isfinite(v) and abs(v - median) <= k_sigma * spread:
+                    total += w * v
+                    norm += w
+            if norm > 0:
+                out[s, b] = total / norm
+    return out
+
+
+def _spikes(probe, on):
+    """Samples whose probe second difference is 10 robust sigmas above the pulse's level."""
+    second = np.zeros(probe.shape)
+    second[..., 1:-1] = np.abs(probe[..., 2:] - 2 * probe[..., 1:-1] + probe[..., :-2])
+    inside = on.copy()
+    inside[..., 1:] &= on[..., :-1]
+    inside[..., :-1] &= on[..., 1:]
+    values = np.where(inside, second, np.nan)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        level = 1.4826 * np.nanmedian(values, axis=-1, keepdims=True)
+    return np.nan_to_num(values) > 10 * np.nan_to_num(level, nan=np.inf) + 1e-12
+
+
+def repair_glitches(batch: PulseBatch, max_length: int):
+    """Bridge probe glitches by linear interpolation; returns (batch, glitched-sample mask).
+
+    A glitch is the span between spikes of the second difference closer than ``max_length``
+    samples (its two edges); it and two samples either side are replaced.
+    """
+    scan = scan_pulses(batch.probe, batch.forward)
+    index = np.arange(batch.n_samples)
+    on = (index >= scan[4][..., None]) & (index < scan[5][..., None])
+    spikes = _spikes(batch.probe, on)
+    mask = np.zeros(spikes.shape, bool)
+    if not spikes.any():
+        return batch, mask
+    probe = batch.probe.copy()
+    n = batch.n_samples
+    for p, c in zip(*np.nonzero(spikes.any(-1))):
+        where = np.flatnonzero(spikes[p, c])
+        groups = np.split(where, np.flatnonzero(np.diff(where) > max_length) + 1)
+        for group in groups:
+            a, b = max(group[0] - 2, 1), min(group[-1] + 2, n - 2)
+            t = np.arange(a, b + 1)
+            probe[p, c, a:b + 1] = np.interp(t, [a - 1, b + 1], probe[p, c, [a - 1, b + 1]].real) + 1j * np.interp(
+                t, [a - 1, b + 1], probe[p, c, [a - 1, b + 1]].imag)
+            mask[p, c, a:b + 1] = True
+    repaired = PulseBatch(batch.forward, probe, reflected=batch.reflected, sample_rate_hz=batch.sample_rate_hz,
+                          pulse_id=batch.pulse_id, timestamp=batch.timestamp, setpoint=batch.setpoint,
+                          cavities=batch.cavities, f0_hz=batch.f0_hz, station=batch.station)
+    return repaired, mask
+
+
+def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="auto") -> PulseFeatures:
+    """Compute the features of every (pulse, cavity) of ``batch`` for ``method``."""
+    if method not in FEATURE_METHODS:
+        raise ValueError(f"unknown detection method {method!r}; expected one of {FEATURE_METHODS}")
+    shape = batch.shape[:2]
+    scan = scan_pulses(batch.probe, batch.forward)
+    stop = scan[5]
+    ts = batch.sample_time
+    nan = np.full(shape, np.nan)
+    ql = decay_loaded_q(batch.probe, stop, ts, batch.f0_hz)
+    glitch = _glitch_score(batch.probe, None, (np.arange(batch.n_samples) >= scan[4][..., None])
+                           & (np.arange(batch.n_samples) < stop[..., None]))
+    window = max(4, 2 * int(round(16e-6 / ts)))
+    original = batch
+    if method == "physics":
+        batch, repaired = repair_glitches(batch, int(round(64e-6 / ts)))
+    inv = identify(batch, "inverse", calibration=calibration, keep_traces=True, fits=False)
+    status = inv.status
+    trace_w12, trace_dw = inv.extra["half_bandwidth_trace"], inv.extra["detuning_trace"]
+    n = batch.n_samples
+    index = np.arange(n)
+    start = scan[4]
+    on = (index >= start[..., None]) & (index < stop[..., None])
+    clean = np.ones(on.shape, bool)
+    if method == "physics" and repaired.any():
+        kernel = np.ones(2 * window + 1)
+        clean = ~(np.apply_along_axis(lambda row: np.convolve(row, kernel, mode="same"), -1,
+                                      repaired.astype(float)) > 0)
+    weight = np.where(on & clean & np.isfinite(trace_w12), np.abs(batch.probe) ** 2, 0.0)
+    rank = np.cumsum(on, axis=-1)
+    late = on & (rank > 0.75 * on.sum(-1, keepdims=True))
+    decay_len = int(round(150e-6 / ts))
+    decay = (index >= stop[..., None] + 3) & (index < stop[..., None] + 3 + decay_len)
+    decay_weight = np.where(decay & clean & np.isfinite(trace_w12), np.abs(batch.probe) ** 2, 0.0)
+    flat = lambda x: np.ascontiguousarray(x.reshape(-1, n), dtype=float)
+    w12, w12_late, w12_decay = (x.reshape(shape) for x in _robust_means(
+        flat(trace_w12), np.stack([flat(weight), flat(np.where(late, weight, 0.0)), flat(decay_weight)]), 6.0))
+    # detuning step: the last quarter of the RF pulse against its second quarter
+    second_quarter = on & (rank > 0.25 * on.sum(-1, keepdims=True)) & (rank <= 0.5 * on.sum(-1, keepdims=True))
+    dw, first_half, second_half = (x.reshape(shape) for x in _robust_means(
+        flat(trace_dw), np.stack([flat(weight), flat(np.where(second_quarter, weight, 0.0)),
+                                  flat(np.where(late, weight, 0.0))]), 6.0))
+    detuning_step = second_half - first_half
+    batch = original
+    if method == "physics":
+        eigenvalue = -w12 + 1j * dw
+    elif method in ("subspace", "greybox"):
+        result = identify(batch, method, calibration=calibration, fits=False)
+        eigenvalue = result.eigenvalues[..., 0]
+        status = result.status
+    else:
+        eigenvalue = nan + 0j
+    return PulseFeatures(method=method, status=status, eigenvalue=eigenvalue, half_bandwidth=w12,
+                         half_bandwidth_late=w12_late, half_bandwidth_decay=w12_decay, detuning=dw,
+                         drive_gain=np.asarray(inv.drive_gain), loaded_q=ql, rf_stop=stop.astype(float),
+                         detuning_step=detuning_step, glitch=glitch)
+
+
+def _glitch_score(probe, trace_w12, on):
+    """Largest second difference of the probe in the RF pulse over its robust spread."""
+    second = np.abs(probe[..., 2:] - 2 * probe[..., 1:-1] + probe[..., :-2])
+    mask = on[..., 1:-1]
+    # RF edges (switch-on, fill/flattop, switch-off) bend the field: keep 3 samples away from
+    # any change of the drive state by requiring the neighbours inside the pulse too
+    mask = mask & on[..., :-2] & on[..., 2:]
+    values = np.where(mask, second, np.nan)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.nanmedian(values, axis=-1)
+        peak = np.nanmax(values, axis=-1)
+    with np.errstate(all="ignore"):
+        return peak / np.maximum(1.4826 * median, 1e-12)

@@ -1,0 +1,105 @@
+"""Scoring detections against the truth, by the rules of the pulse-archive contract.
+
+* false alarm: an alarm on a pulse labelled 0; false trip: an alarm on a pulse labelled 5;
+  pulses labelled 4 are neither.
+* quench event: a maximal run of consecutive pulses of one cavity labelled 1-4 that holds at
+  least one 2 or 3. Detected when a pulse of the run, up to and including its first 3, raises
+  an alarm (pulses labelled 4 are skipped); detected early when the first alarm is on a 1 or 2
+  before any 3; the lead is the number of pulses from the first alarm to the first 3.
+* incipient episode: a run of only 1 (and 4); how many raised an alarm is reported.
+* ROC-AUC: scores of the pulses labelled 1-3 (positives) against those labelled 0 and 5
+  (negatives); pulses with status other than ``ok`` are left out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Score", "score_decisions"]
+
+
+@dataclass(frozen=True)
+class Score:
+    nominal_pulses: int
+    false_alarms: int
+    fault_pulses: int
+    false_trips: int
+    quench_events: int
+    detected: int
+    detected_early: int
+    leads: list = field(default_factory=list)
+    incipient_episodes: int = 0
+    incipient_alarmed: int = 0
+    roc_auc: float = float("nan")
+    events: list = field(default_factory=list)
+
+    @property
+    def median_lead(self) -> float:
+        return float(np.median(self.leads)) if self.leads else float("nan")
+
+    def as_row(self) -> dict:
+        return {
+            "false alarms": f"{self.false_alarms} / {self.nominal_pulses}",
+            "false trips": f"{self.false_trips} / {self.fault_pulses}",
+            "quench events detected": f"{self.detected} / {self.quench_events}",
+            "detected early": f"{self.detected_early} / {self.quench_events}",
+            "median lead (pulses)": f"{self.median_lead:.1f}",
+            "incipient episodes alarmed": f"{self.incipient_alarmed} / {self.incipient_episodes}",
+            "ROC-AUC": f"{self.roc_auc:.3f}",
+        }
+
+
+def _runs(mask):
+    """Start and stop (exclusive) of the True runs of a 1-D mask."""
+    padded = np.r_[False, mask, False]
+    edges = np.flatnonzero(np.diff(padded.astype(int)))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def score_decisions(label, alarm, score=None, status=None) -> Score:
+    """Score ``alarm`` (n_pulses, n_cavities) against contract ``label`` of the same shape."""
+    label = np.asarray(label).astype(int)
+    alarm = np.asarray(alarm, bool)
+    scored = np.ones(label.shape, bool) if status is None else (np.asarray(status) == "ok")
+    nominal = (label == 0) & scored
+    faults = (label == 5) & scored
+    events, leads, detected, early = [], [], 0, 0
+    incipient, incipient_alarmed = 0, 0
+    for c in range(label.shape[1]):
+        for a, b in _runs(np.isin(label[:, c], (1, 2, 3, 4))):
+            run = label[a:b, c]
+            hit = alarm[a:b, c] & (run != 4)
+            if not np.any(np.isin(run, (2, 3))):
+                if np.any(run == 1):
+                    incipient += 1
+                    incipient_alarmed += bool(hit.any())
+                continue
+            threes = np.flatnonzero(run == 3)
+            limit = threes[0] + 1 if threes.size else len(run)
+            alarms = np.flatnonzero(hit[:limit])
+            event = {"cavity": c, "start": int(a), "stop": int(b), "detected": bool(alarms.size)}
+            if alarms.size:
+                detected += 1
+                first = alarms[0]
+                is_early = run[first] in (1, 2) and (not threes.size or first < threes[0])
+                early += bool(is_early)
+                if threes.size:
+                    leads.append(int(threes[0] - first))
+                event.update(first_alarm=int(a + first), early=bool(is_early))
+            events.append(event)
+    auc = float("nan")
+    if score is not None:
+        positive = np.isin(label, (1, 2, 3)) & scored
+        negative = np.isin(label, (0, 5)) & scored
+        if positive.any() and negative.any():
+            from sklearn.metrics import roc_auc_score
+
+            values = np.nan_to_num(np.asarray(score, float))
+            auc = float(roc_auc_score(np.r_[np.ones(positive.sum()), np.zeros(negative.sum())],
+                                      np.r_[values[positive], values[negative]]))
+    return Score(nominal_pulses=int(nominal.sum()), false_alarms=int((alarm & nominal).sum()),
+                 fault_pulses=int(faults.sum()), false_trips=int((alarm & faults).sum()),
+                 quench_events=len(events), detected=detected, detected_early=early, leads=leads,
+                 incipient_episodes=incipient, incipient_alarmed=incipient_alarmed, roc_auc=auc, events=events)
