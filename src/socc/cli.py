@@ -142,6 +142,61 @@ def cmd_demo(args) -> int:
     return EXIT_OK
 
 
+DETECT_EPILOG = """exit codes:
+  0  the table was written (alarms or not, unless --fail-on-alarm)
+  1  --fail-on-alarm was given and at least one alarm was raised
+  2  bad arguments, or an archive that breaks the contract (one line says why)
+  130 interrupted (Ctrl-C); the rows written so far are kept
+"""
+
+
+def cmd_detect(args) -> int:
+    from .pipelines import detect_archive
+
+    output = Path(args.output)
+    if output.exists() and not args.overwrite:
+        raise _UsageError(f"socc detect: error: {output} exists; pass --overwrite to replace it")
+    from .io import archive_info
+
+    info = archive_info(args.archive)
+    with _progress(info.n_pulses, "detect") as bar:
+        counts = detect_archive(args.archive, output, method=args.method, evaluator=args.evaluator,
+                                reference_pulses=args.reference_pulses, threshold=args.threshold,
+                                overwrite=args.overwrite, progress=bar.update)
+    status = ", ".join(f"{k} {v}" for k, v in sorted(counts["status"].items()))
+    print(f"wrote {counts['rows']} rows to {output}: {counts['alarms']} alarms ({status})")
+    return 1 if args.fail_on_alarm and counts["alarms"] else EXIT_OK
+
+
+def cmd_evaluate(args) -> int:
+    from .io import archive_info, open_archive
+    from .pipelines import evaluate_archive
+    from .report.evaluation import score_table, write_evaluation_report
+
+    specs = [s.strip() for s in args.methods.split(",") if s.strip()]
+    from .detect import EVALUATORS, METHODS
+    from .pipelines import parse_method
+
+    for spec in specs:
+        method, evaluator = parse_method(spec)
+        if method not in METHODS or evaluator not in EVALUATORS:
+            raise _UsageError(f"socc evaluate: error: --methods: {spec!r} is not METHOD[:EVALUATOR] with METHOD in "
+                              f"{list(METHODS)} and EVALUATOR in {sorted(EVALUATORS)}")
+    info = archive_info(args.archive)
+    scored = max(info.n_pulses - args.reference_pulses, 0) * len(specs)
+    with _progress(scored, "evaluate") as bar:
+        evaluation = evaluate_archive(args.archive, specs, reference_pulses=args.reference_pulses,
+                                      progress=bar.update)
+    print(f"{info.path}: {info.n_pulses} pulses x {info.n_cavities} cavities; the first "
+          f"{args.reference_pulses} are the reference")
+    print(score_table(evaluation))
+    if args.report:
+        with open_archive(args.archive) as archive:
+            written = write_evaluation_report(archive, evaluation, args.report)
+        print("report: " + ", ".join(str(p) for p in written))
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="socc", description=__doc__.splitlines()[0])
     from . import __version__
@@ -164,6 +219,29 @@ def build_parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="describe a pulse archive")
     info.add_argument("archive")
     info.set_defaults(func=cmd_info)
+
+    from .detect import EVALUATORS, METHODS
+
+    detect = sub.add_parser("detect", help="quench detection on every pulse of an archive -> CSV table",
+                            epilog=DETECT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    detect.add_argument("archive")
+    detect.add_argument("-o", "--output", required=True, help="detection table to write (.csv)")
+    detect.add_argument("--method", choices=METHODS, default="physics")
+    detect.add_argument("--evaluator", choices=sorted(EVALUATORS), default="threshold")
+    detect.add_argument("--reference-pulses", type=_positive_int, default=50,
+                        help="first pulses used to learn the nominal reference (paper: 50)")
+    detect.add_argument("--threshold", type=float, default=None, help="alarm threshold in sigmas (threshold evaluator)")
+    detect.add_argument("--overwrite", action="store_true")
+    detect.add_argument("--fail-on-alarm", action="store_true", help="exit 1 when any alarm was raised")
+    detect.set_defaults(func=cmd_detect)
+
+    evaluate = sub.add_parser("evaluate", help="score detectors against an archive's /truth, side by side")
+    evaluate.add_argument("archive")
+    evaluate.add_argument("--methods", default="physics:threshold,physics:svm,subspace:rule,subspace:svm,loaded-q:threshold",
+                          help="comma-separated METHOD[:EVALUATOR]")
+    evaluate.add_argument("--reference-pulses", type=_positive_int, default=50)
+    evaluate.add_argument("--report", default=None, help="folder for the figures and summary")
+    evaluate.set_defaults(func=cmd_evaluate)
 
     demo = sub.add_parser("demo", help="simulate an 8-cavity station through a quench ramp, with figures")
     demo.add_argument("--output", default="socc-demo", help="folder for the demo's files")

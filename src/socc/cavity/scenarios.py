@@ -8,7 +8,8 @@ taken out by the interlock), so it can react like an operator would.
 name           what happens
 =============  ===========================================================================
 nominal        every cavity at 80-90 % of its quench limit; microphonics and drift only
-quench-ramp    half of the cavities ramp their gradient slowly through their limit
+quench-ramp    after 60 nominal pulses (a detector's reference), half of the cavities
+               ramp their gradient slowly through their limit
                (incipient, soft, hard quench, interlock, return lower, again); some ramps
                back off by themselves after heating (incipient episodes)
 faults         nominal operation with non-quench faults on about 8 % of the pulses
@@ -65,8 +66,9 @@ class QuenchRamp(Scenario):
 
     name = "quench-ramp"
 
-    def __init__(self, config, rng, *, ramping_fraction: float = 0.5, **kwargs):
+    def __init__(self, config, rng, *, ramping_fraction: float = 0.5, hold_pulses: int = 60, **kwargs):
         super().__init__(config, rng, **kwargs)
+        self.hold_pulses = int(hold_pulses)
         n = config.n_cavities
         count = max(1, int(round(ramping_fraction * n)))
         self.ramping = np.zeros(n, bool)
@@ -83,7 +85,8 @@ class QuenchRamp(Scenario):
 
     def plan(self, index):
         setpoint, faults, rf_on = super().plan(index)
-        self.setpoint[self.ramping] += self.rate[self.ramping]
+        if index >= self.hold_pulses:  # the first pulses stay nominal: a detector learns its reference
+            self.setpoint[self.ramping] += self.rate[self.ramping]
         return self.setpoint.copy(), faults, rf_on
 
     def observe(self, record):

@@ -82,8 +82,10 @@ class Detector:
     reference_pulses : int
         Pulses used to learn the nominal reference (the paper: 50).
     discriminate : bool
-        Name non-quench faults and keep a quench alarm on such a pulse only when its score
-        is above twice the evaluator's threshold.
+        Keep a quench alarm on a pulse with a named non-quench fault only when its score is
+        above twice the evaluator's threshold (default False: the physics features are
+        insensitive to those faults by construction, and an incipient quench can bias the
+        drive gain enough to look like a calibration change). Faults are named either way.
     calibration : "auto", True or False
         Forward/reflected calibration before identification.
     evaluator_options : dict
@@ -92,7 +94,7 @@ class Detector:
         Jitters the artificial quenches that train the SVM.
     """
 
-    def __init__(self, method="physics", evaluator="threshold", *, reference_pulses=50, discriminate=True,
+    def __init__(self, method="physics", evaluator="threshold", *, reference_pulses=50, discriminate=False,
                  calibration="auto", evaluator_options=None, rng=None):
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; expected one of {METHODS}")

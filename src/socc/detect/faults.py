@@ -14,9 +14,9 @@ probe-glitch           a probe second difference 25 times above the robust noise
 =====================  ======================================================================
 
 The ``physics`` features are built to be insensitive to all four (they use the pulse's own
-drive gain, the detuning-free energy balance and outlier-cleaned means), so naming the fault is
-mostly information for the operator; with ``discriminate`` the detector also keeps a quench
-alarm on such a pulse only when its score is well above the threshold.
+drive gain, the detuning-free energy balance, glitches bridged before identification and
+outlier-cleaned means): a faulted pulse does not raise the quench alarm because its half
+bandwidth did not change, and the fault name tells the operator what was seen instead.
 """
 
 from __future__ import annotations

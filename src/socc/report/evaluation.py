@@ -1,0 +1,165 @@
+"""Figures of `socc evaluate` (the paper's Fig. 3-6, remade) and the text summary."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .figures import LABEL_COLOURS, LABEL_NAMES, _pyplot
+
+__all__ = ["write_evaluation_report", "score_table"]
+
+
+def score_table(evaluation) -> str:
+    """Markdown table of every method's scores (counts, never bare percentages)."""
+    rows = [(spec, score.as_row()) for spec, score in evaluation.scores.items()]
+    if not rows:
+        return ""
+    columns = list(rows[0][1])
+    lines = ["| method | " + " | ".join(columns) + " |", "| --- |" + " ---: |" * len(columns)]
+    lines += [f"| {spec} | " + " | ".join(row[c] for c in columns) + " |" for spec, row in rows]
+    return "\n".join(lines)
+
+
+def _first_event(evaluation):
+    for spec in evaluation.scores:
+        for event in evaluation.scores[spec].events:
+            return event
+    return None
+
+
+def fig3_quench_pulses(archive, evaluation, path):
+    """Probe amplitude of the nominal pulse before an event and of the pulses leading to breakdown."""
+    plt = _pyplot()
+    event = _first_event(evaluation)
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    if event is None:
+        ax.text(0.5, 0.5, "no quench event in this archive", ha="center", transform=ax.transAxes)
+    else:
+        offset = evaluation.first_scored
+        c = event["cavity"]
+        label = evaluation.label[:, c]
+        hard = [k for k in range(event["start"], event["stop"]) if label[k] == 3]
+        last = hard[0] if hard else event["stop"] - 1
+        pulses = list(range(max(event["start"], last - 2), last + 1))
+        before = max(event["start"] - 1, 0)
+        batch = archive.batch(offset + before, offset + before + 1)
+        t = batch.time * 1e6
+        ax.plot(t, np.abs(batch.probe[0, c]), "k--", lw=1.2, label=f"nominal (pulse {batch.pulse_id[0]})")
+        for k in pulses:
+            b = archive.batch(offset + k, offset + k + 1)
+            ax.plot(t, np.abs(b.probe[0, c]), lw=1.2, color=LABEL_COLOURS[int(label[k])],
+                    label=f"pulse {b.pulse_id[0]}: {LABEL_NAMES[int(label[k])]}")
+        ax.set_title(f"cavity {batch.cavities[c]}: consecutive pulses of a quench (paper Fig. 3)")
+        ax.legend(frameon=False, fontsize=8)
+    ax.set_xlabel("time in the pulse (µs)")
+    ax.set_ylabel("probe amplitude (MV/m)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig4_artificial(archive, evaluation, path):
+    """A nominal recorded pulse and its three artificial quench stages."""
+    from ..detect import artificial_quench
+
+    plt = _pyplot()
+    batch = archive.batch(0, 1)
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    t = batch.time * 1e6
+    ax.plot(t, np.abs(batch.probe[0, 0]), "k--", lw=1.2, label="nominal (recorded)")
+    for stage, colour in ((1, LABEL_COLOURS[1]), (2, LABEL_COLOURS[2]), (3, LABEL_COLOURS[3])):
+        art = artificial_quench(batch, stage)
+        ax.plot(t, np.abs(art.probe[0, 0]), lw=1.2, color=colour, label=f"artificial stage {stage}")
+    ax.set_xlabel("time in the pulse (µs)")
+    ax.set_ylabel("probe amplitude (MV/m)")
+    ax.set_title(f"cavity {batch.cavities[0]}: artificial quench stages (paper Fig. 4)")
+    ax.legend(frameon=False, fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig5_residual_plane(evaluation, spec, path):
+    """Residuals (r1, r2) per pulse coloured by truth, with the SVM boundary (paper Fig. 5)."""
+    plt = _pyplot()
+    r1, r2 = evaluation.residuals[spec]
+    detector = evaluation.detectors[spec]
+    s1 = detector.reference_.spread["eigenvalue_real"]
+    s2 = np.maximum(detector.reference_.spread["eigenvalue_imag"], 1e-12)
+    x, y = r1 / s1, r2 / s2
+    fig, ax = plt.subplots(figsize=(7, 5.5), constrained_layout=True)
+    for value in (0, 5, 1, 2, 3):
+        mask = (evaluation.label == value) & np.isfinite(x) & np.isfinite(y)
+        if mask.any():
+            ax.scatter(x[mask], y[mask], s=6 if value == 0 else 14, color=LABEL_COLOURS[value],
+                       alpha=0.5 if value == 0 else 0.9, label=LABEL_NAMES[value], marker="x")
+    evaluator = detector.evaluator_
+    if hasattr(evaluator, "boundary_"):
+        w1, w2, b = evaluator.boundary_
+        xs = np.linspace(*ax.get_xlim(), 50)
+        if abs(w2) > 1e-12:
+            ax.plot(xs, -(w1 * xs + b) / w2, "k--", lw=1.2, label="SVM boundary")
+        else:
+            ax.axvline(-b / w1, color="k", ls="--", lw=1.2, label="SVM boundary")
+    ax.set_xscale("symlog", linthresh=10)
+    ax.set_yscale("symlog", linthresh=10)
+    ax.set_xlabel("r1 = Re λ1n − Re λ1  (units of nominal σ)")
+    ax.set_ylabel("r2 = Im λ1n − Im λ1  (units of nominal σ)")
+    ax.set_title(f"residual plane, {spec} (paper Fig. 5)")
+    ax.legend(frameon=False, fontsize=8, loc="upper left")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig6_residual_vs_loaded_q(evaluation, path, ours="physics:threshold", baseline="loaded-q:threshold"):
+    """Score per pulse around a quench, socc's against the loaded-Q baseline (paper Fig. 6)."""
+    plt = _pyplot()
+    event = _first_event(evaluation)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True, constrained_layout=True)
+    if event is None or ours not in evaluation.score or baseline not in evaluation.score:
+        axes[0].text(0.5, 0.5, "needs a quench event and both methods", ha="center", transform=axes[0].transAxes)
+    else:
+        c = event["cavity"]
+        a, b = max(event["start"] - 15, 0), min(event["stop"] + 3, evaluation.label.shape[0])
+        k = np.arange(a, b)
+        label = evaluation.label[a:b, c]
+        for ax, spec in zip(axes, (ours, baseline)):
+            score = evaluation.score[spec][a:b, c]
+            ax.plot(k + evaluation.first_scored, score, "k.-", lw=0.8)
+            threshold = getattr(evaluation.detectors[spec].evaluator_, "threshold", None)
+            if threshold is not None:
+                ax.axhline(threshold, color="#999999", ls=":", lw=1, label="threshold")
+            incipient = np.flatnonzero(np.isin(label, (1, 2)))
+            if incipient.size:
+                first = incipient[0]
+                ax.plot(k[first] + evaluation.first_scored, score[first], "o", color="red", ms=8,
+                        label="first incipient pulse")
+            ax.set_ylabel(f"{spec}\nscore (σ)")
+            ax.set_yscale("symlog", linthresh=10)
+            ax.legend(frameon=False, fontsize=8, loc="upper left")
+        axes[0].set_title("detection score around a quench: socc against the loaded-Q baseline (paper Fig. 6)")
+    axes[-1].set_xlabel("pulse")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_evaluation_report(archive, evaluation, directory) -> list:
+    """Write the four figures and ``summary.md`` into ``directory``; returns the paths."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    fig3_quench_pulses(archive, evaluation, out / "fig3_quench_pulses.png")
+    fig4_artificial(archive, evaluation, out / "fig4_artificial_stages.png")
+    written += [out / "fig3_quench_pulses.png", out / "fig4_artificial_stages.png"]
+    svm = [spec for spec in evaluation.detectors if spec.endswith(":svm")]
+    for spec in svm:
+        name = out / f"fig5_residual_plane_{spec.replace(':', '_')}.png"
+        fig5_residual_plane(evaluation, spec, name)
+        written.append(name)
+    fig6_residual_vs_loaded_q(evaluation, out / "fig6_score_vs_loaded_q.png")
+    written.append(out / "fig6_score_vs_loaded_q.png")
+    summary = out / "summary.md"
+    summary.write_text(f"# socc evaluate: {archive.path.name}\n\n{score_table(evaluation)}\n\n"
+                       f"The first {evaluation.first_scored} pulses are the reference (not scored).\n")
+    written.append(summary)
+    return written
