@@ -57,3 +57,61 @@ def test_demo_writes_archive_and_figures(tmp_path, capsys):
     for name in ("demo.h5", "pulse.png", "trend.png"):
         assert (out / name).stat().st_size > 1000, name
     assert "labels:" in capsys.readouterr().out
+
+
+def test_detect_writes_the_contract_table(tmp_path, capsys):
+    archive = tmp_path / "run.h5"
+    assert main(["simulate", "--cavities", "2", "--pulses", "70", "--seed", "3", "-o", str(archive)]) == 0
+    table = tmp_path / "d.csv"
+    assert main(["detect", str(archive), "-o", str(table), "--reference-pulses", "50"]) == 0
+    from socc.io import read_detections
+
+    rows = read_detections(table)
+    assert list(rows)[:5] == ["pulse_id", "cavity", "status", "alarm", "score"]
+    assert len(rows["pulse_id"]) == 140
+    assert set(rows["status"]) <= {"ok", "reference", "no-rf", "invalid"}
+    assert (rows["status"] == "reference").sum() == 100
+    assert set(rows["cavity"]) == {"C1.M1", "C2.M1"}
+    assert main(["detect", str(archive), "-o", str(table)]) == 2  # refuses to overwrite
+    assert "--overwrite" in capsys.readouterr().err
+
+
+def test_detect_refuses_broken_archives_and_short_ones(tmp_path, capsys):
+    bad = tmp_path / "bad.h5"
+    import h5py
+
+    with h5py.File(bad, "w") as f:
+        f.attrs["format"] = "something-else"
+    assert main(["detect", str(bad), "-o", str(tmp_path / "x.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "root attribute 'format'" in err and err.count("\n") == 1
+    short = tmp_path / "short.h5"
+    assert main(["simulate", "--cavities", "1", "--pulses", "10", "-o", str(short)]) == 0
+    assert main(["detect", str(short), "-o", str(tmp_path / "y.csv")]) == 2
+    assert "the reference takes 50" in capsys.readouterr().err
+
+
+def test_evaluate_prints_all_methods_and_writes_the_report(tmp_path, capsys):
+    archive = tmp_path / "q.h5"
+    assert main(["simulate", "--cavities", "2", "--pulses", "200", "--seed", "8", "--scenario", "quench-ramp",
+                 "-o", str(archive)]) == 0
+    capsys.readouterr()
+    report = tmp_path / "report"
+    assert main(["evaluate", str(archive), "--methods", "physics:threshold,physics:svm,loaded-q",
+                 "--report", str(report)]) == 0
+    out = capsys.readouterr().out
+    for spec in ("physics:threshold", "physics:svm", "loaded-q"):
+        assert f"| {spec} |" in out
+    assert "false alarms" in out and " / " in out
+    for name in ("fig3_quench_pulses.png", "fig4_artificial_stages.png", "fig6_score_vs_loaded_q.png", "summary.md"):
+        assert (report / name).exists(), name
+    nominal = tmp_path / "n.h5"
+    assert main(["simulate", "--cavities", "1", "--pulses", "60", "-o", str(nominal)]) == 0
+    with open(nominal, "rb"):
+        pass
+    import h5py
+
+    with h5py.File(nominal, "a") as f:
+        del f["truth"]
+    assert main(["evaluate", str(nominal)]) == 2
+    assert "no /truth" in capsys.readouterr().err

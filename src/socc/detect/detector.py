@@ -190,8 +190,8 @@ def _chunked_features(batch, method, calibration, chunk=32):
     if len(parts) == 1:
         return parts[0]
     fields = {name: np.concatenate([getattr(p, name) for p in parts])
-              for name in PulseFeatures.__dataclass_fields__ if name != "method"}
-    return PulseFeatures(method=method, **fields)
+              for name in PulseFeatures.__dataclass_fields__ if name not in ("method", "f0_hz")}
+    return PulseFeatures(method=method, f0_hz=parts[0].f0_hz, **fields)
 
 
 def _join(parts):

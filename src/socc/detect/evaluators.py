@@ -48,7 +48,7 @@ class ThresholdEvaluator:
             z = self.reference_.z(name, values)
             shift = values - self.reference_.median[name]
             if name == "inverse_loaded_q":  # 1/QL: convert the shift to a half bandwidth
-                shift = shift * np.pi * features.f0_hz if hasattr(features, "f0_hz") else shift * np.pi * 1.3e9
+                shift = shift * np.pi * features.f0_hz
             scores.append(z)
             alarms.append((z > self.threshold) & (shift > TWO_PI * self.min_shift_hz))
         stacked = np.stack(scores)

@@ -6,7 +6,9 @@ One call computes, for every (pulse, cavity), what each detection method needs:
   equation (with the pulse's own drive gain, so a forward-calibration change does not move
   it), cleaned of outlier samples (a probe glitch), and its ``|V|^2``-weighted means over the
   RF pulse, over its last quarter (where a quench grows) and over the first 150 us of the
-  decay (where a normal-conducting zone lingers). None of them depends on the detuning.
+  decay (where a normal-conducting zone lingers), plus the decay fit of the loaded Q. None of
+  them depends on the detuning; the physics detector therefore sees at least what the loaded-Q
+  detector sees, and the in-pulse growth before it.
 * ``subspace`` / ``greybox``: the eigenvalue ``lambda_1`` of the identified model (eq. 6).
 * ``loaded-q``: the loaded quality factor from the decay of the pulse (the current XFEL method).
 
@@ -45,13 +47,14 @@ class PulseFeatures:
     loaded_q: np.ndarray
     rf_stop: np.ndarray             # sample index where the drive stops
     detuning_step: np.ndarray       # largest change of dw(t) between the two halves of the flattop
-    glitch: np.ndarray              # largest equation-error outlier / robust noise
+    glitch: np.ndarray              # largest probe second difference / robust noise
+    f0_hz: float = 1.3e9
 
     def quench_features(self) -> dict:
         """The features whose increase means a quench, per method."""
         if self.method == "physics":
             return {"half_bandwidth": self.half_bandwidth, "half_bandwidth_late": self.half_bandwidth_late,
-                    "half_bandwidth_decay": self.half_bandwidth_decay}
+                    "half_bandwidth_decay": self.half_bandwidth_decay, "inverse_loaded_q": 1.0 / self.loaded_q}
         if self.method == "loaded-q":
             return {"inverse_loaded_q": 1.0 / self.loaded_q}
         return {"half_bandwidth": -self.eigenvalue.real}
@@ -214,7 +217,7 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
     return PulseFeatures(method=method, status=status, eigenvalue=eigenvalue, half_bandwidth=w12,
                          half_bandwidth_late=w12_late, half_bandwidth_decay=w12_decay, detuning=dw,
                          drive_gain=np.asarray(inv.drive_gain), loaded_q=ql, rf_stop=stop.astype(float),
-                         detuning_step=detuning_step, glitch=glitch)
+                         detuning_step=detuning_step, glitch=glitch, f0_hz=batch.f0_hz)
 
 
 def _glitch_score(probe, trace_w12, on):

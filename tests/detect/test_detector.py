@@ -1,0 +1,118 @@
+"""Detector: reference, residuals, evaluators, statuses, streaming equivalence, scoring."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from socc import PulseBatch
+from socc.detect import Detector, artificial_quench, score_decisions
+from socc.errors import NotFittedError
+
+
+def test_quench_ramp_is_detected_early_without_false_alarms(ramp):
+    batch, truth = ramp
+    decisions = Detector().fit(batch).score(batch)
+    score = score_decisions(truth.label[50:], decisions.alarm[50:], decisions.score[50:], decisions.status[50:])
+    assert score.quench_events >= 2
+    assert score.detected == score.quench_events
+    assert score.detected_early == score.quench_events
+    assert score.false_alarms == 0
+    assert score.roc_auc > 0.95
+
+
+def test_reference_pulses_are_marked_and_never_alarm(ramp):
+    batch, _ = ramp
+    decisions = Detector(reference_pulses=40).fit(batch).score(batch.select(slice(0, 60)))
+    assert np.all(decisions.status[:40] == "reference")
+    assert not decisions.alarm[:40].any()
+    assert np.all(decisions.status[40:] != "reference")
+
+
+def test_pulse_by_pulse_equals_whole_batch(ramp):
+    batch, _ = ramp
+    detector = Detector().fit(batch)
+    part = batch.select(slice(280, 330))
+    whole = detector.score(part)
+    for k in range(0, 50, 7):
+        one = detector.score(part.select(k))
+        assert np.array_equal(one.alarm[0], whole.alarm[k])
+        assert_allclose(one.score[0], whole.score[k], rtol=1e-12)
+        assert np.array_equal(one.status[0], whole.status[k])
+
+
+def test_other_faults_do_not_raise_the_quench_alarm_and_are_named(faulty):
+    batch, truth = faulty
+    decisions = Detector().fit(batch).score(batch)
+    fault_pulses = (truth.label == 5) & (decisions.status == "ok")
+    assert fault_pulses.sum() > 10
+    assert decisions.alarm[fault_pulses].mean() <= 0.1
+    named = decisions.fault[fault_pulses] != ""
+    assert named.mean() > 0.5
+    assert (decisions.fault[(truth.label == 0) & (decisions.status == "ok")] != "").mean() < 0.01
+
+
+def test_bad_pulses_get_a_status_and_no_alarm(ramp):
+    batch, _ = ramp
+    detector = Detector().fit(batch)
+    probe = batch.probe[51:55].copy()
+    forward = batch.forward[51:55].copy()
+    probe[0, 1, 300] = np.nan
+    forward[1] = 0.0
+    probe[1] = 1e-4
+    probe[2, 0].real[probe[2, 0].real > 0.9 * probe[2, 0].real.max()] = 0.9 * probe[2, 0].real.max()
+    bad = PulseBatch(forward, probe, sample_rate_hz=batch.sample_rate_hz, cavities=batch.cavities,
+                     pulse_id=batch.pulse_id[51:55])
+    decisions = detector.score(bad)
+    assert decisions.status[0, 1] == "invalid"
+    assert np.all(decisions.status[1] == "no-rf")
+    assert decisions.status[2, 0] == "invalid"
+    assert not decisions.alarm[:3].any()
+    assert np.all(decisions.status[3] == "ok")
+
+
+@pytest.mark.parametrize("stage", [2, 3])
+def test_artificial_quenches_raise_the_alarm(ramp, stage):
+    batch, _ = ramp
+    detector = Detector().fit(batch)
+    nominal = batch.select(slice(51, 59))  # after the reference, before the ramps start
+    assert not detector.score(nominal).alarm.any()
+    assert detector.score(artificial_quench(nominal, stage)).alarm.all()
+
+
+def test_svm_and_paper_rule_evaluators_run(ramp):
+    batch, truth = ramp
+    svm = Detector(evaluator="svm", rng=np.random.default_rng(0)).fit(batch)
+    w1, w2, b = svm.evaluator_.boundary_
+    assert w1 > 0  # a larger half bandwidth (r1 > 0 means Re lambda fell) is the quench side
+    rule = Detector(evaluator="rule").fit(batch).score(batch.select(slice(60, 120)))
+    # Im(lambda_1) != 0 on every detuned cavity: the literal rule alarms everywhere
+    assert rule.alarm[rule.status == "ok"].mean() > 0.9
+
+
+def test_loaded_q_baseline_reports_the_decay_q(ramp):
+    batch, _ = ramp
+    decisions = Detector("loaded-q").fit(batch).score(batch.select(slice(60, 70)))
+    assert_allclose(np.nanmedian(decisions.loaded_q), 4.6e6, rtol=0.05)
+
+
+def test_unfitted_and_bad_arguments(ramp):
+    batch, _ = ramp
+    with pytest.raises(NotFittedError):
+        Detector().score(batch)
+    with pytest.raises(ValueError, match="unknown method"):
+        Detector("magic")
+    with pytest.raises(ValueError, match="at least 50 pulses"):
+        Detector().fit(batch.select(slice(0, 10)))
+
+
+def test_scoring_follows_the_contract():
+    label = np.array([[0, 1, 2, 3, 4, 4, 0, 1, 1, 0, 5, 0, 2, 4, 3]]).T
+    alarm = np.array([[0, 0, 1, 1, 0, 1, 0, 1, 0, 0, 1, 1, 0, 0, 1]]).T.astype(bool)
+    score = score_decisions(label, alarm, score=alarm.astype(float))
+    assert score.quench_events == 2
+    assert score.detected == 2 and score.detected_early == 1
+    assert score.leads == [1, 0]
+    assert score.incipient_episodes == 1 and score.incipient_alarmed == 1
+    assert score.false_alarms == 1 and score.nominal_pulses == 4
+    assert score.false_trips == 1 and score.fault_pulses == 1
+    assert score.as_row()["false alarms"] == "1 / 4"
