@@ -85,30 +85,32 @@ def decay_loaded_q(probe, stop, sample_time, f0_hz, *, skip=5, length=None):
 
 @njit(cache=True)
 def _robust_means(trace, weights, k_sigma):
-    """Per row and weight set: |V|^2-weighted mean of the trace after dropping samples more
-    than ``k_sigma`` robust sigmas (1.4826 MAD) from the median. weights (n_sets, batch, n)."""
+    """Per row and weight set: the weighted mean of the trace after one pass dropping samples
+    more than ``k_sigma`` weighted standard deviations away. weights (n_sets, batch, n)."""
     n_sets, batch, n = weights.shape
     out = np.full((n_sets, batch), np.nan)
-    buffer = np.empty(n)
     for s in range(n_sets):
         for b in range(batch):
-            count = 0
+            total = 0.0
+            square = 0.0
+            norm = 0.0
             for i in range(n):
-                if weights[s, b, i] > 0 and np.isfinite(trace[b, i]):
-                    buffer[count] = trace[b, i]
-                    count += 1
-            if count < 3:
+                w = weights[s, b, i]
+                v = trace[b, i]
+                if w > 0 and np.isfinite(v):
+                    total += w * v
+                    square += w * v * v
+                    norm += w
+            if norm <= 0:
                 continue
-            median = np.median(buffer[:count])
-            for i in range(count):
-                buffer[i] = abs(buffer[i] - median)
-            spread = max(1.4826 * np.median(buffer[:count]), 1e-9)
+            mean = total / norm
+            spread = np.sqrt(max(square / norm - mean * mean, 0.0))
             total = 0.0
             norm = 0.0
             for i in range(n):
                 w = weights[s, b, i]
                 v = trace[b, i]
-                if w > 0 and np.isfinite(v) and abs(v - median) <= k_sigma * spread:
+                if w > 0 and np.isfinite(v) and abs(v - mean) <= k_sigma * spread + 1e-12:
                     total += w * v
                     norm += w
             if norm > 0:
@@ -117,31 +119,30 @@ def _robust_means(trace, weights, k_sigma):
 
 
 def _spikes(probe, on):
-    """Samples whose probe second difference is 10 robust sigmas above the pulse's level."""
+    """Spike mask (second difference 10 x the pulse's mean level) and the glitch score
+    (largest second difference over that level), inside the RF pulse away from its edges."""
     second = np.zeros(probe.shape)
     second[..., 1:-1] = np.abs(probe[..., 2:] - 2 * probe[..., 1:-1] + probe[..., :-2])
     inside = on.copy()
     inside[..., 1:] &= on[..., :-1]
     inside[..., :-1] &= on[..., 1:]
-    values = np.where(inside, second, np.nan)
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        level = 1.4826 * np.nanmedian(values, axis=-1, keepdims=True)
-    return np.nan_to_num(values) > 10 * np.nan_to_num(level, nan=np.inf) + 1e-12
+    values = np.where(inside, second, 0.0)
+    with np.errstate(all="ignore"):
+        level = values.sum(-1, keepdims=True) / np.maximum(inside.sum(-1, keepdims=True), 1)
+        score = values.max(-1) / np.maximum(level[..., 0], 1e-12)
+    return values > 10 * level + 1e-12, score
 
 
-def repair_glitches(batch: PulseBatch, max_length: int):
+def repair_glitches(batch: PulseBatch, max_length: int, scan=None):
     """Bridge probe glitches by linear interpolation; returns (batch, glitched-sample mask).
 
     A glitch is the span between spikes of the second difference closer than ``max_length``
     samples (its two edges); it and two samples either side are replaced.
     """
-    scan = scan_pulses(batch.probe, batch.forward)
+    scan = scan_pulses(batch.probe, batch.forward) if scan is None else scan
     index = np.arange(batch.n_samples)
     on = (index >= scan[4][..., None]) & (index < scan[5][..., None])
-    spikes = _spikes(batch.probe, on)
+    spikes, _ = _spikes(batch.probe, on)
     mask = np.zeros(spikes.shape, bool)
     if not spikes.any():
         return batch, mask
@@ -172,13 +173,13 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
     ts = batch.sample_time
     nan = np.full(shape, np.nan)
     ql = decay_loaded_q(batch.probe, stop, ts, batch.f0_hz)
-    glitch = _glitch_score(batch.probe, None, (np.arange(batch.n_samples) >= scan[4][..., None])
-                           & (np.arange(batch.n_samples) < stop[..., None]))
+    _, glitch = _spikes(batch.probe, (np.arange(batch.n_samples) >= scan[4][..., None])
+                        & (np.arange(batch.n_samples) < stop[..., None]))
     window = max(4, 2 * int(round(16e-6 / ts)))
     original = batch
     if method == "physics":
-        batch, repaired = repair_glitches(batch, int(round(64e-6 / ts)))
-    inv = identify(batch, "inverse", calibration=calibration, keep_traces=True, fits=False)
+        batch, repaired = repair_glitches(batch, int(round(64e-6 / ts)), scan)
+    inv = identify(batch, "inverse", calibration=calibration, keep_traces=True, fits=False, scan=scan)
     status = inv.status
     trace_w12, trace_dw = inv.extra["half_bandwidth_trace"], inv.extra["detuning_trace"]
     n = batch.n_samples
@@ -218,21 +219,3 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
                          half_bandwidth_late=w12_late, half_bandwidth_decay=w12_decay, detuning=dw,
                          drive_gain=np.asarray(inv.drive_gain), loaded_q=ql, rf_stop=stop.astype(float),
                          detuning_step=detuning_step, glitch=glitch, f0_hz=batch.f0_hz)
-
-
-def _glitch_score(probe, trace_w12, on):
-    """Largest second difference of the probe in the RF pulse over its robust spread."""
-    second = np.abs(probe[..., 2:] - 2 * probe[..., 1:-1] + probe[..., :-2])
-    mask = on[..., 1:-1]
-    # RF edges (switch-on, fill/flattop, switch-off) bend the field: keep 3 samples away from
-    # any change of the drive state by requiring the neighbours inside the pulse too
-    mask = mask & on[..., :-2] & on[..., 2:]
-    values = np.where(mask, second, np.nan)
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        median = np.nanmedian(values, axis=-1)
-        peak = np.nanmax(values, axis=-1)
-    with np.errstate(all="ignore"):
-        return peak / np.maximum(1.4826 * median, 1e-12)

@@ -166,7 +166,8 @@ def _prepare_forward(batch, calibration):
 
 
 def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", decimation=None,
-             block_rows=10, order=2, window=None, drive_gain=None, keep_traces=False, fits=True) -> Identification:
+             block_rows=10, order=2, window=None, drive_gain=None, keep_traces=False, fits=True,
+             scan=None) -> Identification:
     """Identify every (pulse, cavity) of ``batch`` with one of ``METHODS``.
 
     Parameters
@@ -189,12 +190,15 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
     fits : bool
         Compute the fit to prediction and to simulation (default True; a detector that
         needs only the eigenvalues saves the simulation).
+    scan : tuple, optional
+        The result of :func:`socc.sysid.pulse_status.scan_pulses` for this batch, if the
+        caller has it already (it only depends on the waveforms).
     """
     if not isinstance(batch, PulseBatch):
         raise IdentificationError(f"identify needs a PulseBatch, got {type(batch).__name__}")
     if method not in METHODS:
         raise IdentificationError(f"unknown method {method!r}; expected one of {METHODS}")
-    scan = scan_pulses(batch.probe, batch.forward)
+    scan = scan_pulses(batch.probe, batch.forward) if scan is None else scan
     status = pulse_status(batch.probe, batch.forward, scan=scan)
     ok = status == STATUS_OK
     forward, cal = _prepare_forward(batch, calibration)

@@ -237,8 +237,11 @@ def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, d
         for k in range(half, n - half):
             vbar = sv * inv_w
             if abs(vbar) > limit and k + half < n and peak > 0:
-                ratio = ((probe[b, k + half] - probe[b, k - half]) * scale - g * sf * inv_w) / vbar
-                lam = np.log(1.0 + ratio * sample_time) / sample_time
+                x = ((probe[b, k + half] - probe[b, k - half]) * scale - g * sf * inv_w) / vbar * sample_time
+                if abs(x) < 1e-2:  # log(1 + x) to 1e-9 relative without a complex logarithm
+                    lam = (x - x * x * 0.5 + x * x * x / 3.0 - x * x * x * x * 0.25) / sample_time
+                else:
+                    lam = np.log(1.0 + x) / sample_time
                 w12[b, k] = -lam.real
                 dw[b, k] = lam.imag
             if k + half < n:
