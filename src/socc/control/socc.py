@@ -63,9 +63,18 @@ class SOCCController:
     quenches_to_recover : int
         Quenches in a row that trigger the recovery (rule 4). Default 3.
     recovery_drop : float
-        Fraction of the limit estimate by which the recovery lowers the gradient. Default 0.1.
+        Fraction of the limit estimate by which the recovery lowers the gradient. Default 0.05.
     recovery_pulses : int
-        Pulses held low during the recovery. Default 30 (3 s at 10 Hz).
+        Pulses held low during the recovery. Default 20 (2 s at 10 Hz: four cryogenic recovery
+        times of the wall around a defect).
+    uncertainty : float
+        Relative uncertainty of the limiter value (default 0.05): the rising steps are at their
+        smallest (``min_step``) from ``(1 - uncertainty)`` of the limit estimate on, so a limiter
+        value that is 5 % too high cannot lead the law into a hard quench.
+    min_back_off : float
+        A detected quench lowers the set point at least by this fraction (default 0.01), even
+        when the set point of two steps before is closer: near the limit the steps are a few
+        hundredths of a MV/m, and two of them would not stop the heating.
     hard_max : float, optional
         Absolute ceiling, MV/m. Default 1.1 x ``quench_limit``.
     max_rise : float
@@ -79,11 +88,12 @@ class SOCCController:
     """
 
     def __init__(self, setpoint, quench_limit, *, approach=0.1, max_step=0.5, min_step=0.01, retry_factor=0.5,
-                 quenches_to_recover=3, recovery_drop=0.1, recovery_pulses=30, hard_max=None, max_rise=0.5,
-                 watchdog_pulses=3, watchdog_drop=0.05, floor=0.0):
+                 quenches_to_recover=3, recovery_drop=0.05, recovery_pulses=20, hard_max=None, max_rise=0.5,
+                 watchdog_pulses=3, watchdog_drop=0.05, floor=0.0, uncertainty=0.05, min_back_off=0.01):
         values = dict(setpoint=setpoint, quench_limit=quench_limit, approach=approach, max_step=max_step,
                       min_step=min_step, retry_factor=retry_factor, recovery_drop=recovery_drop,
-                      max_rise=max_rise, watchdog_drop=watchdog_drop, floor=floor)
+                      max_rise=max_rise, watchdog_drop=watchdog_drop, floor=floor, uncertainty=uncertainty,
+                      min_back_off=min_back_off)
         for name, value in values.items():
             if not np.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value!r}")
@@ -103,6 +113,8 @@ class SOCCController:
             problems.append(f"retry_factor must be in (0, 1], got {retry_factor}")
         if not 0 < recovery_drop < 1 or not 0 < watchdog_drop < 1:
             problems.append(f"recovery_drop ({recovery_drop}) and watchdog_drop ({watchdog_drop}) must be in (0, 1)")
+        if not 0 <= uncertainty < 0.5 or not 0 <= min_back_off < 0.5:
+            problems.append(f"uncertainty ({uncertainty}) and min_back_off ({min_back_off}) must be in [0, 0.5)")
         if max_rise <= 0:
             problems.append(f"max_rise must be positive, got {max_rise}")
         for name, value in (("quenches_to_recover", quenches_to_recover), ("recovery_pulses", recovery_pulses),
@@ -117,6 +129,7 @@ class SOCCController:
         self.quenches_to_recover, self.recovery_pulses = int(quenches_to_recover), int(recovery_pulses)
         self.recovery_drop, self.hard_max, self.max_rise = float(recovery_drop), hard_max, float(max_rise)
         self.watchdog_pulses, self.watchdog_drop, self.floor = int(watchdog_pulses), float(watchdog_drop), float(floor)
+        self.uncertainty, self.min_back_off = float(uncertainty), float(min_back_off)
         self._setpoint = float(setpoint)
         self.history = [float(setpoint)]
         self.limit_estimate = self.quench_limit
@@ -135,7 +148,9 @@ class SOCCController:
         return self._setpoint
 
     def _rise(self) -> float:
-        distance = self.limit_estimate - self._setpoint
+        # the limit estimate may be wrong by `uncertainty`: the steps are already at their
+        # smallest from (1 - uncertainty) of it on
+        distance = (1 - self.uncertainty) * self.limit_estimate - self._setpoint
         step = min(max(self.approach * distance, self.min_step), self.max_step) * self.step_factor
         return min(step, self.max_rise)
 
@@ -168,7 +183,7 @@ class SOCCController:
                 reason = f"{self.quenches_to_recover} quenches in a row: recovery, lowering considerably"
             else:
                 target = self.history[-3] if len(self.history) >= 3 else self.history[0]
-                target = min(target, before)
+                target = min(target, before * (1 - self.min_back_off))
                 self.step_factor = max(self.step_factor * self.retry_factor, self.min_factor)
                 reason = "quench detected: back to the set point of two steps before"
         else:

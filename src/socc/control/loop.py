@@ -1,0 +1,116 @@
+"""The closed loop: station simulator, detector, one set-point controller per cavity.
+
+Pulse by pulse: the station fires with the current set points (individual gradients through
+the waveguide distribution, the vector sum following their mean); the detector decides on
+every cavity; each controller takes its cavity's decision and gives the next set point. The
+first ``reference_pulses`` pulses run at ``start_fraction`` of the limiter values so the detector
+can learn its nominal reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field as _field
+
+import numpy as np
+
+from ..cavity import Station
+from ..cavity.scenarios import records_to_batch
+from ..detect import Detector
+from ..truth import Truth
+from .baselines import FixedLimiter, SlowWalk
+from .limit_finder import LimitFinder
+from .socc import SOCCController
+
+__all__ = ["ClosedLoop", "LoopResult", "POLICIES"]
+
+POLICIES = {"socc": SOCCController, "limiter": FixedLimiter, "walk": SlowWalk, "find-limit": LimitFinder}
+
+
+@dataclass
+class LoopResult:
+    """What a run did, arrays (n_pulses, n_cavities) over the controlled pulses."""
+
+    setpoint: list = _field(default_factory=list)
+    field: list = _field(default_factory=list)
+    label: list = _field(default_factory=list)
+    alarm: list = _field(default_factory=list)
+    status: list = _field(default_factory=list)
+
+    def arrays(self):
+        return {k: np.array(getattr(self, k)) for k in ("setpoint", "field", "label", "alarm", "status")}
+
+
+class ClosedLoop:
+    """Run a station under a set-point policy.
+
+    Parameters
+    ----------
+    config : StationConfig
+    rng : numpy.random.Generator
+    policy : {"socc", "limiter", "walk", "find-limit"}
+    limiter : array_like, optional
+        The limiter values (the "tested" quench limits), MV/m; default the true limits.
+    start_fraction : float
+        Set point during the reference pulses and at the start, fraction of the limiter value.
+    reference_pulses : int
+    method : str
+        Detection method (default "physics").
+    policy_options : dict
+        Passed to every controller.
+    """
+
+    def __init__(self, config, rng, *, policy="socc", limiter=None, start_fraction=0.85, reference_pulses=50,
+                 method="physics", policy_options=None):
+        if policy not in POLICIES:
+            raise ValueError(f"unknown policy {policy!r}; expected one of {sorted(POLICIES)}")
+        self.config, self.rng, self.policy = config, rng, policy
+        self.limiter = np.asarray(config.quench_limit if limiter is None else limiter, float)
+        if self.limiter.shape != (config.n_cavities,):
+            raise ValueError(f"limiter needs {config.n_cavities} values, got shape {self.limiter.shape}")
+        self.start = start_fraction * self.limiter
+        self.station = Station(config, rng)
+        self.detector = Detector(method, reference_pulses=reference_pulses)
+        options = dict(policy_options or {})
+        self.controllers = [POLICIES[policy](s, q, **options) for s, q in zip(self.start, self.limiter)]
+        self.reference_pulses = reference_pulses
+        self.result = LoopResult()
+        self.records = []
+
+    def learn_reference(self):
+        """Fire the reference pulses and fit the detector; returns their (batch, truth)."""
+        records = [self.station.step(self.start) for _ in range(self.reference_pulses)]
+        batch = records_to_batch(records, self.config)
+        self.detector.fit(batch)
+        return batch, Truth.from_records(records, self.config.quench_limit)
+
+    def step(self):
+        """One controlled pulse; returns ``(PulseBatch of one pulse, Truth, decisions)``."""
+        setpoint = np.array([c.setpoint for c in self.controllers])
+        record = self.station.step(setpoint)
+        batch = records_to_batch([record], self.config)
+        decisions = self.detector.score(batch)
+        alarm, status = decisions.alarm[0], decisions.status[0]
+        for c, controller in enumerate(self.controllers):
+            controller.update(bool(alarm[c]), valid=status[c] == "ok")
+        flat = slice(self.config.timing.fill_end, self.config.timing.flattop_end)
+        self.result.setpoint.append(setpoint)
+        self.result.field.append(np.abs(record.probe[:, flat]).mean(axis=1))
+        self.result.label.append(record.label)
+        self.result.alarm.append(alarm)
+        self.result.status.append(status)
+        return batch, Truth.from_records([record], self.config.quench_limit), decisions
+
+    def run(self, n_pulses, progress=None, sink=None):
+        """Reference, then ``n_pulses`` controlled pulses; ``sink(batch, truth, decisions)`` sees each."""
+        batch, truth = self.learn_reference()
+        if sink is not None:
+            sink(batch, truth, None)
+        for _ in range(n_pulses):
+            out = self.step()
+            if sink is not None:
+                sink(*out)
+            if progress is not None:
+                progress(1)
+            if self.policy == "find-limit" and all(c.done for c in self.controllers):
+                break
+        return self.result
