@@ -51,6 +51,16 @@ def _cavity_count(text):
     return value
 
 
+def _fraction(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction, got {text!r}") from None
+    if not 0 <= value < 0.5:
+        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 0.5), got {value}")
+    return value
+
+
 def _sample_rate(text):
     try:
         value = float(text)
@@ -114,31 +124,34 @@ def cmd_info(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from .cavity import LABELS
-    from .io import read_archive, record
+    from .io import open_archive
+    from .pipelines import run_station
     from .report import pulse_figure, pulse_trend_figure
+    from .cavity import PulseTiming
 
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
-    archive = out / "demo.h5"
-    args.scenario, args.overwrite = "quench-ramp", True
-    with _progress(args.pulses, "demo: simulate") as bar:
-        config, chunks = _simulate_chunks(args)
-        record(chunks, archive, overwrite=True, progress=bar.update)
-    batch, truth = read_archive(archive)
-    quenched = np.flatnonzero((truth.label == 3).any(axis=0))
-    cavity = int(quenched[0]) if quenched.size else 0
-    hard = np.flatnonzero(truth.label[:, cavity] == 3)
-    pulse = int(hard[0]) if hard.size else 0
-    timing = config.timing
-    flattop = slice(timing.fill_end, timing.flattop_end)
-    pulse_figure(batch, pulse, cavity, timing, path=out / "pulse.png",
-                 title=f"cavity {batch.cavities[cavity]}, pulse {batch.pulse_id[pulse]} ({LABELS[truth.label[pulse, cavity]]})")
-    pulse_trend_figure(batch, truth, cavity, flattop, path=out / "trend.png")
-    counts = np.bincount(truth.label.ravel().astype(int), minlength=6)
-    print(f"socc demo: {batch.n_pulses} pulses x {batch.n_cavities} cavities simulated (quench ramp, seed {args.seed})")
-    print("  labels: " + ", ".join(f"{LABELS[k]} {counts[k]}" for k in range(6) if counts[k]))
-    print(f"  wrote {archive}, {out / 'pulse.png'}, {out / 'trend.png'}")
+    archive = out / "run.h5"
+    print(f"socc demo: an {args.cavities}-cavity station; the detector learns its reference from 50 pulses, then "
+          f"SOCC drives every cavity to its quench limit for {args.pulses} pulses (and the fixed limiter and the "
+          "slow walk run on the same station for comparison)")
+    with _progress(args.pulses * 3, "demo") as bar:
+        lines = run_station(args.cavities, args.pulses, seed=args.seed, output=archive, report=out, overwrite=True,
+                            progress=bar.update)
+    timing = PulseTiming()
+    with open_archive(archive) as run:
+        decisions = run.file["decisions"]
+        alarm = decisions["alarm"][()].astype(bool)
+        pulse, cavity = (np.argwhere(alarm)[0] if alarm.any() else (run.info.n_pulses - 1, 0))
+        batch = run.batch(int(pulse), int(pulse) + 1)
+        pulse_figure(batch, 0, int(cavity), timing, path=out / "pulse.png",
+                     title=f"cavity {batch.cavities[int(cavity)]}, pulse {batch.pulse_id[0]}: first quench detection")
+        whole = run.batch()
+        pulse_trend_figure(whole, run.truth(), int(cavity), slice(timing.fill_end, timing.flattop_end),
+                           path=out / "trend.png")
+    print("\n".join(lines))
+    print(f"\nwrote {archive}, {out / 'summary.html'}, {out / 'summary.md'}, the figures fig8_setpoints_*.png, "
+          f"pulse.png and trend.png in {out}/")
     return EXIT_OK
 
 
@@ -197,6 +210,23 @@ def cmd_evaluate(args) -> int:
     return EXIT_OK
 
 
+def cmd_run(args) -> int:
+    from .pipelines import run_station
+
+    output = Path(args.output)
+    if output.exists() and not args.overwrite:
+        raise _UsageError(f"socc run: error: {output} exists; pass --overwrite to replace it")
+    report = Path(args.report) if args.report else output.with_suffix("").with_name(output.stem + "-report")
+    n_runs = 1 + (2 if args.mode == "operate" and not args.no_baselines else 0)
+    with _progress(args.pulses * n_runs, f"run ({args.mode})") as bar:
+        lines = run_station(args.cavities, args.pulses, seed=args.seed, mode=args.mode, output=output, report=report,
+                            limiter_error=args.limiter_error, overwrite=args.overwrite, progress=bar.update,
+                            baselines=() if args.no_baselines or args.mode != "operate" else ("limiter", "walk"))
+    print("\n".join(lines))
+    print(f"\nwrote {output} and {report}/")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="socc", description=__doc__.splitlines()[0])
     from . import __version__
@@ -243,9 +273,22 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--report", default=None, help="folder for the figures and summary")
     evaluate.set_defaults(func=cmd_evaluate)
 
-    demo = sub.add_parser("demo", help="simulate an 8-cavity station through a quench ramp, with figures")
+    run = sub.add_parser("run", help="closed loop: simulated station + detector + SOCC per cavity")
+    run.add_argument("--cavities", type=_cavity_count, default=8)
+    run.add_argument("--pulses", type=_positive_int, default=2000, help="controlled pulses (after the reference)")
+    run.add_argument("--mode", choices=("operate", "find-limit"), default="operate")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--limiter-error", type=_fraction, default=0.05,
+                     help="limiter values off the true limits by up to this fraction")
+    run.add_argument("--no-baselines", action="store_true", help="skip the fixed-limiter and slow-walk runs")
+    run.add_argument("-o", "--output", required=True, help="archive of the run (.h5)")
+    run.add_argument("--report", default=None, help="report folder (default: next to the archive)")
+    run.add_argument("--overwrite", action="store_true")
+    run.set_defaults(func=cmd_run)
+
+    demo = sub.add_parser("demo", help="the whole story: an 8-cavity station driven to its quench limits by SOCC, with a report")
     demo.add_argument("--output", default="socc-demo", help="folder for the demo's files")
-    demo.add_argument("--pulses", type=_positive_int, default=400)
+    demo.add_argument("--pulses", type=_positive_int, default=2000)
     demo.add_argument("--cavities", type=_cavity_count, default=8)
     demo.add_argument("--seed", type=int, default=1)
     demo.set_defaults(func=cmd_demo, sample_rate=1e6)
@@ -261,11 +304,16 @@ def main(argv=None) -> int:
         print(str(error), file=sys.stderr)
         return EXIT_USAGE
     except (SoccError, OSError, ValueError) as error:
+        if isinstance(error, BrokenPipeError):
+            return EXIT_OK
         print(f"socc: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print("socc: interrupted", file=sys.stderr)
+        print("socc: interrupted; what was done so far is written", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # output piped into `head` and closed: not an error
+        sys.stderr.close()
+        return EXIT_OK
 
 
 if __name__ == "__main__":  # pragma: no cover

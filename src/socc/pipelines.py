@@ -104,3 +104,155 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
             result.residuals[spec] = (np.concatenate(r1), np.concatenate(r2))
             result.detectors[spec] = detector
     return result
+
+
+def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, report=None, limiter_error=0.05,
+                baselines=("limiter", "walk"), overwrite=False, progress=None, limit_range=(22.0, 32.0),
+                reference_pulses=50):
+    """Closed-loop run of a simulated station under SOCC (``mode="operate"``) or the limit
+    finder (``"find-limit"``), with the baselines run on the same station (same seed).
+
+    The limiter values are the true limits off by up to ``limiter_error`` either way. Writes the
+    archive (with `/decisions`) to ``output`` and the report to ``report`` if given; an
+    interruption (Ctrl-C) keeps both for the pulses done. Returns the summary lines.
+    """
+    from .cavity import StationConfig
+    from .control import ClosedLoop
+    from .io import ArchiveWriter
+    from .report.control import limits_figure, setpoint_figure, write_run_report
+
+    if mode not in ("operate", "find-limit"):
+        raise ValueError(f"mode must be 'operate' or 'find-limit', got {mode!r}")
+
+    def make(policy):
+        rng = np.random.default_rng(seed)
+        config = StationConfig.tesla(n_cavities, rng, limit_range=limit_range)
+        limiter = config.quench_limit * (1 + rng.uniform(-limiter_error, limiter_error, n_cavities))
+        return config, ClosedLoop(config, rng, policy=policy, limiter=limiter, reference_pulses=reference_pulses)
+
+    policy = "socc" if mode == "operate" else "find-limit"
+    config, loop = make(policy)
+    writer = None
+    buffer = []
+
+    def flush():
+        nonlocal buffer
+        if writer is not None and buffer:
+            from . import concatenate
+            from .truth import Truth
+
+            batch = concatenate([b for b, _, _ in buffer])
+            truth = Truth.concatenate([t for _, t, _ in buffer])
+            shape = batch.shape[:2]
+            decisions = {"alarm": np.concatenate([d["alarm"] for _, _, d in buffer]),
+                         "score": np.concatenate([d["score"] for _, _, d in buffer]),
+                         "status": np.concatenate([d["status"] for _, _, d in buffer])}
+            assert decisions["alarm"].shape == shape
+            writer.append(batch, truth, decisions)
+        buffer = []
+
+    def sink(batch, truth, decisions):
+        if decisions is None:
+            d = {"alarm": np.zeros(batch.shape[:2], np.int8), "score": np.full(batch.shape[:2], np.nan),
+                 "status": np.full(batch.shape[:2], "reference", dtype=object)}
+        else:
+            d = {"alarm": decisions.alarm.astype(np.int8), "score": decisions.score,
+                 "status": decisions.status.astype(object)}
+        buffer.append((batch, truth, d))
+        if len(buffer) >= 16:
+            flush()
+
+    if output is not None:
+        writer = ArchiveWriter(output, config.names, config.timing.n_samples,
+                               sample_rate_hz=config.timing.sample_rate_hz, f0_hz=config.cavity.f0_hz,
+                               truth=True, quench_limit=config.quench_limit, overwrite=overwrite, decisions=True)
+    interrupted = False
+    try:
+        loop.run(n_pulses, progress=progress, sink=sink if writer is not None else None)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        flush()
+        if writer is not None:
+            writer.close()
+    results = {}
+    if not interrupted:
+        for name in baselines:
+            _, base = make(name)
+            base.run(n_pulses, progress=progress)
+            results[name] = base.result
+    lines = _run_summary(config, loop, results, mode, interrupted)
+    if report is not None:
+        from pathlib import Path
+
+        out = Path(report)
+        out.mkdir(parents=True, exist_ok=True)
+        figures = []
+        if loop.result.setpoint:
+            for start in range(0, n_cavities, 8):
+                sel = slice(start, min(start + 8, n_cavities))
+                path = out / f"fig8_setpoints_{start // 8 + 1}.png"
+                sub = _sub_result(loop.result, sel)
+                setpoint_figure(sub, config.quench_limit[sel], loop.limiter[sel], path, config.names[sel],
+                                {k: _sub_result(v, sel) for k, v in results.items()})
+                figures.append(path)
+        if mode == "find-limit":
+            found = np.array([c.estimate for c in loop.controllers])
+            path = out / "found_limits.png"
+            limits_figure(found[:, 0], found[:, 1], config.quench_limit, path, config.names)
+            figures.append(path)
+        write_run_report(out, lines, figures)
+    if interrupted:
+        raise KeyboardInterrupt
+    return lines
+
+
+def _sub_result(result, sel):
+    from .control import LoopResult
+
+    out = LoopResult()
+    for name in ("setpoint", "field", "label", "alarm", "status"):
+        setattr(out, name, [np.asarray(row)[sel] for row in getattr(result, name)])
+    return out
+
+
+def _run_summary(config, loop, baselines, mode, interrupted):
+    arrays = loop.result.arrays()
+    n = arrays["setpoint"].shape[0]
+    true = config.quench_limit
+    lines = [f"# socc run: {config.n_cavities} cavities, {n} controlled pulses ({mode})"
+             + (" — interrupted" if interrupted else ""), ""]
+    if n == 0:
+        return lines + ["No controlled pulse was run."]
+    tail = slice(max(n - 500, n // 2), n)
+    hard = int((arrays["label"] == 3).sum())
+    lines += [f"Hard quenches: {hard}. Detections: {int(arrays['alarm'].sum())}. "
+              f"Limiter values off the true limits by {np.min(loop.limiter / true - 1):+.1%} to "
+              f"{np.max(loop.limiter / true - 1):+.1%}.", ""]
+    if mode == "operate":
+        field = arrays["field"][tail].mean(axis=0)
+        lines += ["| cavity | true limit (MV/m) | limiter (MV/m) | SOCC mean field (MV/m) | of true limit |"
+                  + "".join(f" {k} mean (MV/m) |" for k in baselines),
+                  "| --- | ---: | ---: | ---: | ---: |" + " ---: |" * len(baselines)]
+        base_means = {k: np.array(v.field)[tail].mean(axis=0) if v.field else np.full(len(true), np.nan)
+                      for k, v in baselines.items()}
+        for c, name in enumerate(config.names):
+            lines.append(f"| {name} | {true[c]:.2f} | {loop.limiter[c]:.2f} | {field[c]:.2f} | {field[c] / true[c]:.1%} |"
+                         + "".join(f" {base_means[k][c]:.2f} |" for k in baselines))
+        lines.append("")
+        lines.append(f"Mean gradient over the last {tail.stop - tail.start} pulses: SOCC {field.mean():.2f} MV/m "
+                     f"({np.mean(field / true):.1%} of the true limits, lowest cavity {np.min(field / true):.1%}).")
+        for k, v in base_means.items():
+            gain = field.mean() - np.nanmean(v)
+            lines.append(f"Against {k}: {np.nanmean(v):.2f} MV/m, SOCC gains {gain:+.2f} MV/m "
+                         f"({gain / np.nanmean(v):+.1%}).")
+    else:
+        found = np.array([c.estimate for c in loop.controllers])
+        lines += ["| cavity | true limit (MV/m) | found (MV/m) | uncertainty (MV/m) | error |",
+                  "| --- | ---: | ---: | ---: | ---: |"]
+        for c, name in enumerate(config.names):
+            lines.append(f"| {name} | {true[c]:.2f} | {found[c, 0]:.2f} | {found[c, 1]:.2f} | "
+                         f"{found[c, 0] / true[c] - 1:+.2%} |")
+        done = sum(c.done for c in loop.controllers)
+        lines += ["", f"{done} of {config.n_cavities} searches converged in {n} pulses."]
+    return lines

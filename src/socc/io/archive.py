@@ -48,6 +48,9 @@ class ArchiveWriter:
         Pulses per HDF5 chunk (1 to 64, the sample axis is never split).
     compression : str, optional
         ``"gzip"``, or ``"blosc"`` (needs hdf5plugin).
+    decisions : bool
+        Create the optional group `/decisions` (socc's addition: ``alarm`` int8, ``score``
+        float64, ``status`` str, per pulse and cavity), for closed-loop runs.
 
     Examples
     --------
@@ -57,7 +60,7 @@ class ArchiveWriter:
 
     def __init__(self, path, cavities, n_samples, *, sample_rate_hz=1e6, f0_hz=1.3e9, station=None,
                  dtype=np.complex64, truth=False, quench_limit=None, overwrite=False, chunk_pulses=16,
-                 compression=None):
+                 compression=None, decisions=False):
         self.path = Path(path)
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{self.path} exists; pass overwrite=True (--overwrite) to replace it")
@@ -99,12 +102,22 @@ class ArchiveWriter:
                 g.create_dataset(name, dtype=np.float64, **per_pulse)
             g.create_dataset("fault", dtype=h5py.string_dtype(), **per_pulse)
             g.create_dataset("quench_limit", data=np.asarray(quench_limit, float).reshape(n_cav))
+        self._decisions = bool(decisions)
+        if self._decisions:
+            g = f.create_group("decisions")
+            per_pulse = dict(shape=(0, n_cav), maxshape=(None, n_cav), chunks=(256, n_cav))
+            g.create_dataset("alarm", dtype=np.int8, **per_pulse)
+            g.create_dataset("score", dtype=np.float64, **per_pulse)
+            g.create_dataset("status", dtype=h5py.string_dtype(), **per_pulse)
         f.flush()
         self.n_pulses = 0
         self._last_id = None
 
-    def append(self, batch: PulseBatch, truth=None) -> None:
-        """Append the pulses of ``batch`` (and their truth) and flush to disk."""
+    def append(self, batch: PulseBatch, truth=None, decisions=None) -> None:
+        """Append the pulses of ``batch`` (and their truth and decisions) and flush to disk.
+
+        ``decisions`` is a dict of arrays (n_pulses, n_cavities): ``alarm``, ``score``, ``status``.
+        """
         if self._file is None:
             raise ValueError(f"{self.path} is closed")
         if batch.cavities != self.cavities or batch.n_samples != self.n_samples:
@@ -135,6 +148,16 @@ class ArchiveWriter:
             fault = truth.fault if truth.fault is not None else np.full(truth.label.shape, "")
             g["fault"].resize(stop, axis=0)
             g["fault"][start:stop] = np.asarray(fault, dtype=object)
+        if self._decisions:
+            g = f["decisions"]
+            shape = (batch.n_pulses, batch.n_cavities)
+            d = decisions or {}
+            values = {"alarm": np.asarray(d.get("alarm", np.zeros(shape)), np.int8),
+                      "score": np.asarray(d.get("score", np.full(shape, np.nan)), float),
+                      "status": np.asarray(d.get("status", np.full(shape, "")), dtype=object)}
+            for name, value in values.items():
+                g[name].resize(stop, axis=0)
+                g[name][start:stop] = value
         self.n_pulses = stop
         if batch.n_pulses:
             self._last_id = int(batch.pulse_id[-1])
