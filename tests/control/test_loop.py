@@ -1,0 +1,58 @@
+"""The closed loop on the station simulator, `socc run`, and interruption."""
+
+import numpy as np
+import pytest
+
+from socc.cavity import StationConfig
+from socc.cli import main
+from socc.control import ClosedLoop
+from socc.io import open_archive
+from socc.pipelines import run_station
+
+
+def test_socc_reaches_the_limit_of_a_cavity_whose_limiter_is_off():
+    rng = np.random.default_rng(31)
+    config = StationConfig.tesla(2, rng, quench_limit=[24.0, 28.0])
+    loop = ClosedLoop(config, rng, limiter=config.quench_limit * np.array([0.96, 1.04]))
+    result = loop.run(450).arrays()
+    assert not np.any(result["label"] == 3)
+    field = result["field"][-100:].mean(axis=0)
+    assert np.all(field >= 0.97 * config.quench_limit)
+    assert np.all(field <= 1.03 * config.quench_limit)
+
+
+def test_socc_run_writes_archive_with_decisions_and_report(tmp_path, capsys):
+    out = tmp_path / "run.h5"
+    assert main(["run", "--cavities", "2", "--pulses", "120", "--seed", "4", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "SOCC gains" in text and "Against limiter" in text
+    with open_archive(out) as archive:
+        assert archive.info.n_pulses == 170
+        alarm = archive.file["decisions/alarm"][()]
+        status = archive.file["decisions/status"][()].astype(str)
+        assert alarm.shape == (170, 2) and np.all(status[:50] == "reference")
+    report = tmp_path / "run-report"
+    assert (report / "fig8_setpoints_1.png").exists() and (report / "summary.html").exists()
+
+
+def test_an_interrupted_run_keeps_a_readable_archive_and_report(tmp_path):
+    calls = {"n": 0}
+
+    def progress(_):
+        calls["n"] += 1
+        if calls["n"] == 40:
+            raise KeyboardInterrupt
+
+    out, report = tmp_path / "cut.h5", tmp_path / "cut-report"
+    with pytest.raises(KeyboardInterrupt):
+        run_station(2, 500, seed=5, output=out, report=report, progress=progress)
+    with open_archive(out) as archive:
+        assert 50 + 39 <= archive.info.n_pulses <= 50 + 40
+    assert "interrupted" in (report / "summary.md").read_text()
+
+
+def test_find_limit_mode_estimates_each_limit(tmp_path, capsys):
+    lines = run_station(2, 600, seed=6, mode="find-limit", limiter_error=0.05)
+    rows = [line for line in lines if line.startswith("| C")]
+    errors = [float(row.split("|")[5].strip().rstrip("%")) for row in rows]
+    assert len(errors) == 2 and max(abs(e) for e in errors) < 1.5

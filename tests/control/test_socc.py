@@ -1,0 +1,95 @@
+"""The SOCC law: the paper's five rules, the safety limits, the audit, the refusals."""
+
+import numpy as np
+import pytest
+
+from socc.control import FixedLimiter, LimitFinder, SlowWalk, SOCCController
+
+
+def test_rises_with_steps_that_shrink_toward_the_limit():
+    law = SOCCController(20.0, 25.0, approach=0.2, max_step=1.0, min_step=0.01, uncertainty=0.0, max_rise=2.0)
+    steps = []
+    for _ in range(10):
+        before = law.setpoint
+        steps.append(law.update(False) - before)
+    assert all(b <= a + 1e-12 for a, b in zip(steps, steps[1:]))
+    assert steps[0] == pytest.approx(0.2 * 5.0)
+
+
+def test_a_quench_goes_back_two_steps_and_the_rise_resumes_smaller():
+    law = SOCCController(24.0, 25.0, approach=0.5, min_step=0.05, max_step=1.0, uncertainty=0.0, min_back_off=0.0)
+    s = [law.setpoint]
+    for _ in range(3):
+        s.append(law.update(False))
+    step_before = s[-1] - s[-2]
+    after = law.update(True)
+    assert after == pytest.approx(s[-3])          # rule 2: the set point of two steps before
+    assert law.audit[-1].reason.startswith("quench detected")
+    rise = law.update(False) - after
+    assert 0 < rise < step_before                 # rule 3: smaller steps after a quench
+
+
+def test_three_quenches_in_a_row_lower_considerably_then_hold_and_reset():
+    law = SOCCController(24.0, 25.0, recovery_drop=0.1, recovery_pulses=5)
+    for _ in range(5):
+        law.update(False)
+    top = law.setpoint
+    law.update(True)
+    law.update(True)
+    low = law.update(True)
+    assert low < top - 0.1 * 0.9 * 25.0          # rule 4: considerably lower
+    held = [law.update(False) for _ in range(5)]
+    assert held == [low] * 5                      # the cavity recovers
+    assert law.step_factor == 1.0                 # rule 5: reset
+    assert law.update(False) > low                # and rise again
+
+
+def test_safety_limits_no_rule_can_cross():
+    law = SOCCController(20.0, 25.0, hard_max=25.5, max_rise=0.05, max_step=2.0, min_step=0.5, uncertainty=0.0)
+    values = [law.update(False) for _ in range(200)]
+    assert max(values) <= 25.5
+    assert np.max(np.diff([20.0] + values)) <= 0.05 + 1e-12
+    held = law.update(False, valid=False)
+    assert held == values[-1]                     # invalid / no-RF: hold, never rise
+    law.update(None)
+    law.update(None)
+    assert law.setpoint == held                   # missing decisions: hold first
+    lowered = law.update(None)                    # then the watchdog lowers
+    assert lowered < held
+    assert "watchdog" in law.audit[-1].reason
+    assert len(law.audit) == law.pulse
+
+
+@pytest.mark.parametrize("kwargs, text", [
+    (dict(setpoint=26.0, quench_limit=25.0), "below quench_limit"),
+    (dict(setpoint=20.0, quench_limit=25.0, min_step=-0.1), "min_step"),
+    (dict(setpoint=20.0, quench_limit=25.0, hard_max=24.0), "hard_max 24.0 is below quench_limit"),
+    (dict(setpoint=20.0, quench_limit=25.0, recovery_pulses=0), "recovery_pulses"),
+    (dict(setpoint=20.0, quench_limit=-1.0), "quench_limit must be positive"),
+    (dict(setpoint=float("nan"), quench_limit=25.0), "setpoint must be finite"),
+])
+def test_contradictory_parameters_are_refused(kwargs, text):
+    with pytest.raises(ValueError, match=text):
+        SOCCController(**kwargs)
+
+
+def test_limit_finder_brackets_a_sharp_threshold():
+    true = 24.3
+    finder = LimitFinder(20.0, 25.0, onset_offset=0.0)
+    for _ in range(500):
+        finder.update(finder.setpoint > true)
+        if finder.done:
+            break
+    limit, uncertainty = finder.estimate
+    assert finder.done and finder.pulses < 300
+    assert abs(limit - true) <= uncertainty + 1e-9
+    assert uncertainty < 0.01 * true
+
+
+def test_baselines():
+    fixed = FixedLimiter(20.0, 25.0)
+    assert fixed.update(True) == pytest.approx(22.5)
+    walk = SlowWalk(20.0, 25.0, step=0.2, every=3)
+    values = [walk.update(False) for _ in range(6)]
+    assert values[-1] == pytest.approx(20.4)
+    assert walk.update(True) == pytest.approx(20.0)
