@@ -51,12 +51,13 @@ def test_bad_arguments_exit_2_with_one_line(argv, text, capsys, tmp_path, monkey
     assert text in err and err.count("\n") == 1 and "Traceback" not in err
 
 
-def test_demo_writes_archive_and_figures(tmp_path, capsys):
+def test_demo_writes_archive_report_and_figures(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--output", str(out), "--pulses", "120", "--cavities", "4"]) == 0
-    for name in ("demo.h5", "pulse.png", "trend.png"):
-        assert (out / name).stat().st_size > 1000, name
-    assert "labels:" in capsys.readouterr().out
+    assert main(["demo", "--output", str(out), "--pulses", "120", "--cavities", "2"]) == 0
+    for name in ("run.h5", "pulse.png", "trend.png", "fig8_setpoints_1.png", "summary.html", "summary.md"):
+        assert (out / name).stat().st_size > 500, name
+    text = capsys.readouterr().out
+    assert "SOCC gains" in text and "of the true limits" in text
 
 
 def test_detect_writes_the_contract_table(tmp_path, capsys):
