@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import ArchiveFormatError
 from ..pulses import PulseBatch
+from ._handle import FileOwner
 from ..truth import Truth
 
 __all__ = ["ArchiveWriter", "ArchiveInfo", "Truth", "open_archive", "read_archive", "iter_archive", "archive_info"]
@@ -28,7 +29,7 @@ _WAVEFORMS = ("probe", "forward", "reflected")
 _TRUTH_PER_PULSE = ("label", "q0_min", "half_bandwidth_hz", "detuning_hz")
 
 
-class ArchiveWriter:
+class ArchiveWriter(FileOwner):
     """Write a pulse archive, appending and flushing batch by batch.
 
     Parameters
@@ -165,16 +166,6 @@ class ArchiveWriter:
         f.attrs["committed_pulses"] = np.int64(stop)
         f.flush()
 
-    def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def _compression(name):
@@ -213,7 +204,7 @@ class ArchiveInfo:
     last_pulse_id: int | None
 
 
-class _Archive:
+class _Archive(FileOwner):
     """An open, validated archive (use :func:`open_archive`)."""
 
     def __init__(self, path):
@@ -221,9 +212,9 @@ class _Archive:
         if not self.path.exists():
             raise ArchiveFormatError(f"{self.path}: no such file")
         try:
-            self.file = h5py.File(self.path, "r")
+            self._file = h5py.File(self.path, "r")
         except OSError as error:
-            self.file = None
+            self._file = None
             raise ArchiveFormatError(f"{self.path}: not a readable HDF5 file ({_short(error)})") from None
         try:
             self.info = self._validate()
@@ -238,7 +229,7 @@ class _Archive:
         raise ArchiveFormatError(f"{self.path}: {message}")
 
     def _validate(self) -> ArchiveInfo:
-        f = self.file
+        f = self._file
         attrs = f.attrs
         fmt = _text(attrs.get("format"))
         if fmt != FORMAT:
@@ -323,7 +314,7 @@ class _Archive:
 
     def batch(self, start=0, stop=None) -> PulseBatch:
         """Pulses ``start:stop`` as a PulseBatch."""
-        info, f = self.info, self.file
+        info, f = self.info, self._file
         start, stop, _ = slice(start, stop).indices(info.n_pulses)
         setpoint = None
         if info.has_setpoint:
@@ -342,7 +333,7 @@ class _Archive:
         if not self.info.has_truth:
             return None
         start, stop, _ = slice(start, stop).indices(self.info.n_pulses)
-        g = self.file["truth"]
+        g = self._file["truth"]
         fault = None
         if "fault" in g:
             fault = np.array([[_text(x) for x in row] for row in g["fault"][start:stop]], dtype=object)
@@ -353,16 +344,10 @@ class _Archive:
             quench_limit=g["quench_limit"][()], fault=fault,
         )
 
-    def close(self):
-        if self.file is not None:
-            self.file.close()
-            self.file = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
+    @property
+    def file(self):
+        """The open h5py.File (read-only use)."""
+        return self._file
 
 
 def open_archive(path) -> _Archive:

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._handle import FileOwner
+
 __all__ = ["DetectionWriter", "read_detections", "COLUMNS"]
 
 COLUMNS = ("pulse_id", "cavity", "status", "alarm", "score", "fault", "half_bandwidth_hz", "detuning_hz",
@@ -22,7 +24,7 @@ def _fmt(x):
     return "" if not np.isfinite(x) else f"{x:.6g}"
 
 
-class DetectionWriter:
+class DetectionWriter(FileOwner):
     """Append Decisions to a CSV detection table."""
 
     def __init__(self, path, overwrite=False):
@@ -50,16 +52,6 @@ class DetectionWriter:
                 self.rows += 1
         self._file.flush()
 
-    def close(self):
-        if self._file is not None:
-            self._file.close()
-            self._file = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def read_detections(path):
