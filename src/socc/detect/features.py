@@ -31,6 +31,9 @@ __all__ = ["PulseFeatures", "pulse_features", "decay_loaded_q", "FEATURE_METHODS
 
 FEATURE_METHODS = ("physics", "subspace", "greybox", "loaded-q")
 
+#: evaluate the intra-pulse traces on every 4th sample (a window is 32 samples at 1 MHz)
+TRACE_STRIDE = 4
+
 
 @dataclass(frozen=True)
 class PulseFeatures:
@@ -163,12 +166,66 @@ def repair_glitches(batch: PulseBatch, max_length: int, scan=None):
     return repaired, mask
 
 
-def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="auto") -> PulseFeatures:
-    """Compute the features of every (pulse, cavity) of ``batch`` for ``method``."""
+def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="auto", fast=True) -> PulseFeatures:
+    """Compute the features of every (pulse, cavity) of ``batch`` for ``method``.
+
+    ``fast`` uses the compiled single-pass kernel (:mod:`socc.detect._fast`) for the physics and
+    loaded-Q features, and the general path below for pulses with a probe glitch and for the
+    other methods; both compute the same quantities (tested against each other).
+    """
     if method not in FEATURE_METHODS:
         raise ValueError(f"unknown detection method {method!r}; expected one of {FEATURE_METHODS}")
-    shape = batch.shape[:2]
     scan = scan_pulses(batch.probe, batch.forward)
+    if fast and method in ("physics", "loaded-q"):
+        return _fast_features(batch, method, calibration, scan)
+    return _general_features(batch, method, calibration, scan)
+
+
+def _fast_features(batch, method, calibration, scan):
+    from ..sysid import physics_fit
+    from ..sysid.identify import _prepare_forward
+    from ..sysid.pulse_status import pulse_status
+    from ._fast import fused_features
+
+    shape, n, ts = batch.shape[:2], batch.n_samples, batch.sample_time
+    status = pulse_status(batch.probe, batch.forward, scan=scan)
+    ok = status == "ok"
+    forward, _ = _prepare_forward(batch, calibration)
+    probe = batch.probe
+    if not ok.all():
+        probe = np.where(ok[..., None], probe, 0)
+        forward = np.where(ok[..., None], forward, 0)
+    gain = physics_fit(probe, forward, ts)["drive_gain"]
+    window = max(4, 2 * int(round(16e-6 / ts)))
+    flat = lambda x: np.ascontiguousarray(x.reshape(-1, n))
+    out = fused_features(flat(probe), flat(forward), np.ascontiguousarray(gain.reshape(-1)),
+                         scan[4].reshape(-1).astype(np.int64), scan[5].reshape(-1).astype(np.int64),
+                         ok.reshape(-1), ts, window, batch.f0_hz, int(round(150e-6 / ts)), int(round(300e-6 / ts)),
+                         TRACE_STRIDE)
+    out = out.reshape(shape + (9,))
+    w12, w12_late, w12_decay, dw, step, ql, glitch, spikes = (out[..., i] for i in range(8))
+    # identify() marks a usable pulse without any valid trace sample invalid
+    status = np.where(ok & ~np.isfinite(w12), "invalid", status)
+    glitch = np.where(ok, glitch, np.nan)
+    features = dict(status=status, eigenvalue=(-w12 + 1j * dw) if method == "physics" else np.full(shape, np.nan + 0j),
+                    half_bandwidth=w12, half_bandwidth_late=w12_late, half_bandwidth_decay=w12_decay, detuning=dw,
+                    drive_gain=np.asarray(gain), loaded_q=ql, rf_stop=scan[5].astype(float), detuning_step=step,
+                    glitch=glitch)
+    spiky = ok & (spikes > 0)
+    if method == "physics" and spiky.any():
+        pulses = np.flatnonzero(spiky.any(axis=1))
+        general = _general_features(batch.select(pulses), method, calibration,
+                                    tuple(x[pulses] for x in scan))
+        rows, cols = np.nonzero(spiky[pulses])
+        for name in features:
+            value = np.array(features[name], copy=True)
+            value[pulses[rows], cols] = getattr(general, name)[rows, cols]
+            features[name] = value
+    return PulseFeatures(method=method, f0_hz=batch.f0_hz, **features)
+
+
+def _general_features(batch, method, calibration, scan) -> PulseFeatures:
+    shape = batch.shape[:2]
     stop = scan[5]
     ts = batch.sample_time
     nan = np.full(shape, np.nan)
@@ -191,6 +248,11 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
         kernel = np.ones(2 * window + 1)
         clean = ~(np.apply_along_axis(lambda row: np.convolve(row, kernel, mode="same"), -1,
                                       repaired.astype(float)) > 0)
+    # the trace samples are correlated over the estimator's window: every TRACE_STRIDE-th one
+    # carries the information (and the compiled path computes only those)
+    strided = (index % TRACE_STRIDE) == 0
+    trace_w12 = np.where(strided, trace_w12, np.nan)
+    trace_dw = np.where(strided, trace_dw, np.nan)
     weight = np.where(on & clean & np.isfinite(trace_w12), np.abs(batch.probe) ** 2, 0.0)
     rank = np.cumsum(on, axis=-1)
     late = on & (rank > 0.75 * on.sum(-1, keepdims=True))

@@ -217,28 +217,31 @@ def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, d
     inv_w = 1.0 / window
     scale = 1.0 / (window * sample_time)
     for b in range(batch):
-        peak = 0.0
         sv = 0j
         for j in range(window):
             sv += probe[b, j]
-        # first pass: peak of the windowed field
+        # first pass: peak of the windowed field (squared)
         s = sv
+        peak2 = 0.0
         for k in range(half, n - half):
-            a = abs(s * inv_w)
-            if a > peak:
-                peak = a
+            a = (s.real * s.real + s.imag * s.imag) * inv_w * inv_w
+            if a > peak2:
+                peak2 = a
             if k + half < n:
                 s += probe[b, k + half] - probe[b, k - half]
-        limit = threshold * peak
+        limit2 = threshold * threshold * peak2
         sf = 0j
         for j in range(window):
             sf += forward[b, j]
         g = gain[b]
         for k in range(half, n - half):
             vbar = sv * inv_w
-            if abs(vbar) > limit and k + half < n and peak > 0:
-                x = ((probe[b, k + half] - probe[b, k - half]) * scale - g * sf * inv_w) / vbar * sample_time
-                if abs(x) < 1e-2:  # log(1 + x) to 1e-9 relative without a complex logarithm
+            vbar2 = vbar.real * vbar.real + vbar.imag * vbar.imag
+            if vbar2 > limit2 and k + half < n and peak2 > 0:
+                # (D - g Fbar) / Vbar without a complex division
+                x = ((probe[b, k + half] - probe[b, k - half]) * scale - g * sf * inv_w) * vbar.conjugate() * (
+                    sample_time / vbar2)
+                if x.real * x.real + x.imag * x.imag < 1e-4:  # log(1 + x) to 1e-9 without a complex log
                     lam = (x - x * x * 0.5 + x * x * x / 3.0 - x * x * x * x * 0.25) / sample_time
                 else:
                     lam = np.log(1.0 + x) / sample_time

@@ -1,0 +1,172 @@
+"""One compiled pass per waveform for the ``physics`` and ``loaded-q`` features.
+
+It computes what :func:`socc.detect.features.pulse_features` computes with numpy (the
+intra-pulse traces of the inverse cavity equation, their outlier-clipped weighted means over
+the pulse, its last quarter and the decay, the detuning step, the decay loaded Q and the glitch
+score) without materialising the traces, so a 32-cavity station pulse is scored in about a
+millisecond. Pulses with a probe glitch are left to the general path (they need the repair).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["fused_features"]
+
+
+@njit(cache=True)
+def _clipped_mean(trace, weight, lo, hi, k_sigma):
+    total = 0.0
+    square = 0.0
+    norm = 0.0
+    for i in range(lo, hi):
+        w = weight[i]
+        v = trace[i]
+        if w > 0 and np.isfinite(v):
+            total += w * v
+            square += w * v * v
+            norm += w
+    if norm <= 0:
+        return np.nan
+    mean = total / norm
+    spread = np.sqrt(max(square / norm - mean * mean, 0.0))
+    total = 0.0
+    norm = 0.0
+    for i in range(lo, hi):
+        w = weight[i]
+        v = trace[i]
+        if w > 0 and np.isfinite(v) and abs(v - mean) <= k_sigma * spread + 1e-12:
+            total += w * v
+            norm += w
+    return total / norm if norm > 0 else np.nan
+
+
+@njit(cache=True)
+def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length, qfit_length,
+                   stride):
+    """Arrays (batch, 9): w12, w12_late, w12_decay, dw, detuning_step, loaded_q, glitch, spikes, n_trace.
+
+    The traces are evaluated on every ``stride``-th sample (``k % stride == 0``)."""
+    batch, n = probe.shape
+    half = window // 2
+    inv_w = 1.0 / window
+    scale = 1.0 / (window * sample_time)
+    out = np.full((batch, 9), np.nan)
+    tw = np.empty(n)
+    td = np.empty(n)
+    weight = np.empty(n)
+    for b in range(batch):
+        if not ok[b]:
+            continue
+        s0, s1 = start[b], stop[b]
+        # windowed field peak, then the traces (as socc.sysid.physics._inverse_kernel)
+        sv = 0j
+        for j in range(window):
+            sv += probe[b, j]
+        s = sv
+        peak2 = 0.0
+        for k in range(half, n - half):
+            a = (s.real * s.real + s.imag * s.imag) * inv_w * inv_w
+            if a > peak2:
+                peak2 = a
+            if k + half < n:
+                s += probe[b, k + half] - probe[b, k - half]
+        limit2 = 0.0025 * peak2  # (5 % of the peak)^2
+        sf = 0j
+        for j in range(window):
+            sf += forward[b, j]
+        g = gain[b]
+        for k in range(n):
+            tw[k] = np.nan
+            td[k] = np.nan
+        for k in range(half, n - half):
+            vbar = sv * inv_w
+            vbar2 = vbar.real * vbar.real + vbar.imag * vbar.imag
+            if k % stride == 0 and vbar2 > limit2 and k + half < n and peak2 > 0:
+                # (D - g Fbar) / Vbar without a complex division
+                x = ((probe[b, k + half] - probe[b, k - half]) * scale - g * sf * inv_w) * vbar.conjugate() * (
+                    sample_time / vbar2)
+                if x.real * x.real + x.imag * x.imag < 1e-4:
+                    lam = (x - x * x * 0.5 + x * x * x / 3.0 - x * x * x * x * 0.25) / sample_time
+                else:
+                    lam = np.log(1.0 + x) / sample_time
+                tw[k] = -lam.real
+                td[k] = lam.imag
+            if k + half < n:
+                sv += probe[b, k + half] - probe[b, k - half]
+                sf += forward[b, k + half] - forward[b, k - half]
+        count = 0
+        for k in range(n):
+            v = probe[b, k]
+            weight[k] = (v.real * v.real + v.imag * v.imag) if np.isfinite(tw[k]) else 0.0
+            if np.isfinite(tw[k]):
+                count += 1
+        n_on = s1 - s0
+        # index ranges of the weight sets (rank = k - start + 1 over the RF pulse)
+        late_lo = s0
+        while late_lo < s1 and (late_lo - s0 + 1) <= 0.75 * n_on:
+            late_lo += 1
+        q1 = s0
+        while q1 < s1 and (q1 - s0 + 1) <= 0.25 * n_on:
+            q1 += 1
+        q2 = q1
+        while q2 < s1 and (q2 - s0 + 1) <= 0.5 * n_on:
+            q2 += 1
+        d0 = min(s1 + 3, n)
+        d1 = min(s1 + 3 + decay_length, n)
+        out[b, 0] = _clipped_mean(tw, weight, s0, s1, 6.0)
+        out[b, 1] = _clipped_mean(tw, weight, late_lo, s1, 6.0)
+        out[b, 2] = _clipped_mean(tw, weight, d0, d1, 6.0)
+        out[b, 3] = _clipped_mean(td, weight, s0, s1, 6.0)
+        out[b, 4] = _clipped_mean(td, weight, late_lo, s1, 6.0) - _clipped_mean(td, weight, q1, q2, 6.0)
+        # decay loaded Q: log-amplitude slope from 5 samples after the stop, over qfit_length
+        amax2 = 0.0
+        for k in range(n):
+            v = probe[b, k]
+            a = v.real * v.real + v.imag * v.imag
+            if a > amax2:
+                amax2 = a
+        st = 0.0
+        sl = 0.0
+        cnt = 0
+        e0, e1 = min(s1 + 5, n), min(s1 + 5 + qfit_length, n)
+        for k in range(e0, e1):
+            v = probe[b, k]
+            a = v.real * v.real + v.imag * v.imag
+            if a > 0.0025 * amax2:
+                td[k] = 0.5 * math.log(a)  # td is free again: the log amplitudes
+                st += k * sample_time
+                sl += td[k]
+                cnt += 1
+            else:
+                td[k] = np.nan
+        if cnt >= 10:
+            mt = st / cnt
+            ml = sl / cnt
+            num = 0.0
+            den = 0.0
+            for k in range(e0, e1):
+                if np.isfinite(td[k]):
+                    t = k * sample_time
+                    num += (t - mt) * (td[k] - ml)
+                    den += (t - mt) * (t - mt)
+            w12 = -num / den
+            out[b, 5] = 2 * math.pi * f0_hz / (2 * w12)
+        # glitch score and spikes: probe second differences inside the RF pulse
+        total = 0.0
+        biggest = 0.0
+        inside = 0
+        for k in range(max(s0 + 1, 1), min(s1 - 1, n - 1)):
+            d = abs(probe[b, k + 1] - 2 * probe[b, k] + probe[b, k - 1])
+            total += d
+            inside += 1
+            if d > biggest:
+                biggest = d
+        level = total / max(inside, 1)
+        out[b, 6] = biggest / max(level, 1e-12)
+        out[b, 7] = 1.0 if biggest > 10 * level + 1e-12 else 0.0
+        out[b, 8] = count
+    return out
