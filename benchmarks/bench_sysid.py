@@ -150,6 +150,23 @@ def physics_rows(batch, truth):
     return out
 
 
+def lorentz_bias():
+    """Half-bandwidth error of every method on pulses with a ~400 Hz Lorentz-force swing."""
+    rng = np.random.default_rng(9101)
+    config = StationConfig.tesla(16, rng, quench_limit=np.full(16, 45.0), piezo_efficiency=0.0, tuner_offset_hz=100.0)
+    station = Station(config, rng)
+    records = [station.step(np.full(16, 20.0)) for _ in range(13)][3:]
+    truth = np.stack([r.half_bandwidth_hz for r in records])
+    batch = records_to_batch(records, config)
+    swing = identify(batch, "inverse", keep_traces=True).extra["detuning_trace"][..., 100:1400] / (2 * np.pi)
+    rows = {"swing": float(np.nanmean(np.nanmax(swing, -1) - np.nanmin(swing, -1)))}
+    for method in ("physics", "inverse", "greybox", "subspace"):
+        sub = batch.select(slice(0, 3)) if method == "greybox" else batch
+        error = identify(sub, method, fits=False).half_bandwidth / (2 * np.pi) - truth[: sub.n_pulses]
+        rows[method] = (float(np.nanmean(error)), float(np.nanmax(np.abs(error))))
+    return rows
+
+
 def station_latency(batch):
     one = batch.select(0)
     rows = {}
@@ -164,6 +181,7 @@ def main():
     sub = subspace_rows(batch.select(slice(0, 16)))
     phys = physics_rows(batch, truth)
     latency = station_latency(batch)
+    lfd = lorentz_bias()
     ratio = lambda ours, key: f"{ours / sub[key]:.1f}x" if key in sub else "n/a"
     lines = [
         "## Identification (`benchmarks/bench_sysid.py`)",
@@ -205,6 +223,16 @@ def main():
             f"| llrflibs `cav_par_pulse` (intra-pulse) | {phys['llrf_pulse_rate']:,.0f} | | |",
         ]
     lines += [
+        "",
+        f"Detuning independence: piezo off at 20 MV/m, the detuning swings by {lfd['swing']:.0f} Hz within the pulse, "
+        "static tuner offsets +/-100 Hz, probe noise 3e-4 (16 cavities x 10 pulses):",
+        "",
+        "| method | mean half-bandwidth error (Hz) | largest error (Hz) |",
+        "| --- | ---: | ---: |",
+    ] + [f"| {m} | {lfd[m][0]:+.2f} | {lfd[m][1]:.2f} |" for m in ("physics", "inverse", "greybox", "subspace")] + [
+        "",
+        "The constant-coefficient models (greybox, subspace) are biased by the swing, as the paper",
+        "observed for its black-box residuals; the energy-balance estimators are not.",
         "",
         "One station pulse (32 cavities) through `identify`, end to end:",
         "",
