@@ -22,7 +22,7 @@ __all__ = ["hankel_gram", "upper_cholesky"]
 _CACHE_GROUP = 16
 
 
-def hankel_gram(w: np.ndarray, n_blocks: int) -> np.ndarray:
+def hankel_gram(w: np.ndarray, n_blocks: int, order: np.ndarray | None = None) -> np.ndarray:
     """Gram matrix ``H^T H`` of the block Hankel matrix of ``w`` with ``n_blocks`` block columns.
 
     Parameters
@@ -30,6 +30,10 @@ def hankel_gram(w: np.ndarray, n_blocks: int) -> np.ndarray:
     w : ndarray, shape (batch, c, n_samples), float64
     n_blocks : int
         ``2s``.
+
+    order : ndarray of int, optional
+        A permutation of the natural indices: row/column ``i`` of the result is natural index
+        ``order[i]`` (written directly, without a permuted copy).
 
     Returns
     -------
@@ -46,35 +50,43 @@ def hankel_gram(w: np.ndarray, n_blocks: int) -> np.ndarray:
         head = group[:, :, :n]
         for d in range(n_blocks):
             np.matmul(head, group[:, :, d:d + n].transpose(0, 2, 1), out=first[start:start + _CACHE_GROUP, d])
-    out = np.empty((batch, n_blocks * c, n_blocks * c))
-    _fill_gram(first, w, n, out)
+    size = n_blocks * c
+    position = np.arange(size) if order is None else np.argsort(np.asarray(order))
+    out = np.empty((batch, size, size))
+    _fill_gram(first, w, n, position.astype(np.int64), out)
     return out
 
 
 @njit(cache=True)
-def _fill_gram(first, w, n, out):
-    """Block (i, j) of the Gram matrix from T(0, j - i) and the edge corrections."""
+def _fill_gram(first, w, n, position, out):
+    """Block (i, j) of the Gram matrix from T(0, j - i) and the edge corrections, written at
+    the permuted positions ``position[natural index]``."""
     batch, n_blocks, c, _ = first.shape
+    size = n_blocks * c
+    natural = np.empty((size, size))
     for b in range(batch):
         for d in range(n_blocks):
             for a in range(c):
                 for e in range(c):
-                    out[b, a, d * c + e] = first[b, d, a, e]
+                    natural[a, d * c + e] = first[b, d, a, e]
         for i in range(1, n_blocks):
             for j in range(i, n_blocks):
                 for a in range(c):
                     x_tail = w[b, a, n + i - 1]
                     x_head = w[b, a, i - 1]
                     for e in range(c):
-                        out[b, i * c + a, j * c + e] = (out[b, (i - 1) * c + a, (j - 1) * c + e]
-                                                        + x_tail * w[b, e, n + j - 1] - x_head * w[b, e, j - 1])
-        size = n_blocks * c
+                        natural[i * c + a, j * c + e] = (natural[(i - 1) * c + a, (j - 1) * c + e]
+                                                         + x_tail * w[b, e, n + j - 1] - x_head * w[b, e, j - 1])
         for i in range(size):
-            for j in range(i):
-                out[b, i, j] = out[b, j, i]
+            pi = position[i]
+            for j in range(i, size):
+                value = natural[i, j]
+                pj = position[j]
+                out[b, pi, pj] = value
+                out[b, pj, pi] = value
 
 
-def upper_cholesky(gram: np.ndarray, n_required: int | None = None):
+def upper_cholesky(gram: np.ndarray, n_required: int | None = None, overwrite: bool = False):
     """Upper-triangular ``R`` with ``R^T R = gram`` per batch entry, and a validity mask.
 
     The first ``n_required`` columns (the inputs) must be linearly independent: where they
@@ -84,7 +96,7 @@ def upper_cholesky(gram: np.ndarray, n_required: int | None = None):
     """
     diagonal = np.einsum("bii->bi", gram)
     # a relative jitter far below the data's precision keeps the factorisation defined
-    jittered = gram.copy()
+    jittered = gram if overwrite else gram.copy()
     np.einsum("bii->bi", jittered)[...] += 1e-13 * diagonal
     ok = np.all(np.isfinite(diagonal), axis=1) & np.all(diagonal > 0, axis=1)
     jittered[~ok] = np.eye(gram.shape[-1])

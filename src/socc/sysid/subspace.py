@@ -65,8 +65,8 @@ def _prepare(u, y, order, block_rows):
             f"{n_samples} samples are too few for {block_rows} block rows with {m} inputs and {l} outputs "
             f"(need at least {needed})")
     batch_shape = u.shape[:-2]
-    u = u.reshape((-1, m, n_samples)).astype(float)
-    y = y.reshape((-1, l, n_samples)).astype(float)
+    u = np.asarray(u.reshape((-1, m, n_samples)), dtype=float)
+    y = np.asarray(y.reshape((-1, l, n_samples)), dtype=float)
     return u, y, batch_shape
 
 
@@ -160,19 +160,49 @@ def _input_and_noise(gram, layout, gamma, A, C, m, l, n_columns, covariances):
     return B, D, (sigma[:, :n, :n], sigma[:, n:, n:], sigma[:, :n, n:])
 
 
+_CHUNK = 64  # pulses per internal step: temporaries stay small (page faults cost more than the work)
+
+
 def _identify(u, y, order, block_rows, sample_time, covariances, method, input_matrices=True):
     u, y, batch_shape = _prepare(u, y, order, block_rows)
+    if u.shape[0] > _CHUNK:
+        parts = [_identify_batch(u[s:s + _CHUNK], y[s:s + _CHUNK], order, block_rows, covariances, method,
+                                 input_matrices) for s in range(0, u.shape[0], _CHUNK)]
+        results = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    else:
+        results = _identify_batch(u, y, order, block_rows, covariances, method, input_matrices)
+    valid = results.pop("valid")
+    finite = results.pop("finite")
+    for key, value in results.items():
+        results[key] = value.reshape(batch_shape + value.shape[1:])
+    valid = valid.reshape(batch_shape)
+    if batch_shape == () and not valid:
+        reason = "non-finite samples" if not finite[0] else "rank-deficient data (no excitation?)"
+        raise IdentificationError(f"cannot identify a model from these data: {reason}")
+    return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
+
+
+def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices):
     batch, m, n_samples = u.shape
     l, s, n = y.shape[1], int(block_rows), int(order)
     w = np.concatenate([u, y], axis=1)
     finite = np.all(np.isfinite(w), axis=(1, 2))
     w[~finite] = 0.0
-    gram = hankel_gram(w, 2 * s)
     layout = _Layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
-    R, valid = upper_cholesky(gram[:, layout.permuted[:, None], layout.permuted[None, :]], 2 * m * s)
+    ls = l * s
+    if method == "moesp" and not input_matrices:
+        # eigenvalues only: the Gram matrix in SLICOT's order is all that is needed
+        permuted = hankel_gram(w, 2 * s, layout.permuted)
+        output_scale = np.sqrt(np.abs(np.einsum("bii->b", permuted[:, -ls:, -ls:])))
+        gram = None
+    else:
+        gram = hankel_gram(w, 2 * s)
+        permuted = gram[:, layout.permuted[:, None], layout.permuted[None, :]]
+        output_scale = np.sqrt(np.abs(np.einsum("bii->b", _sub(gram, layout.yf, layout.yf))))
+    R, valid = upper_cholesky(permuted, 2 * m * s, overwrite=True)
     valid &= finite
-    ms, ls = m * s, l * s
+    ms = m * s
     if method == "moesp":
         blk = R[:, ms:2 * ms + ls, 2 * ms + ls:]
         product = _t(blk) @ blk
@@ -183,7 +213,6 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
     product = np.where(valid[:, None, None], product, np.eye(product.shape[-1]))
     eigval, eigvec = np.linalg.eigh(0.5 * (product + _t(product)))
     singular_values = np.sqrt(np.maximum(eigval[:, ::-1], 0.0))
-    output_scale = np.sqrt(np.abs(np.einsum("bii->b", _sub(gram, layout.yf, layout.yf))))
     valid &= singular_values[:, 0] > 1e-10 * output_scale  # outputs that carry no response
     basis = eigvec[:, :, ::-1][:, :, :n]
     if method == "moesp":
@@ -208,12 +237,9 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
                    innovation_covariance=innovation, singular_values=singular_values)
     for key, value in results.items():
         value[~valid] = np.nan
-        results[key] = value.reshape(batch_shape + value.shape[1:])
-    valid = valid.reshape(batch_shape)
-    if batch_shape == () and not valid:
-        reason = "non-finite samples" if not finite[0] else "rank-deficient data (no excitation?)"
-        raise IdentificationError(f"cannot identify a model from these data: {reason}")
-    return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
+    results["valid"] = valid
+    results["finite"] = finite
+    return results
 
 
 def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, covariances=True) -> StateSpaceModel:
