@@ -171,8 +171,14 @@ def station_latency(batch):
     one = batch.select(0)
     rows = {}
     for method in ("physics", "inverse", "subspace"):
-        _, seconds = _rate(lambda: identify(one, method), 1, repeat=5)
-        rows[method] = seconds * 1e3
+        _, quick = _rate(lambda: identify(one, method, fits=False), 1, repeat=20)
+        _, full = _rate(lambda: identify(one, method), 1, repeat=5)
+        rows[method] = (quick * 1e3, full * 1e3)
+    from socc.detect import Detector
+
+    detector = Detector().fit(batch)
+    _, seconds = _rate(lambda: detector.score(one), 1, repeat=20)
+    rows["detector (physics features + decision)"] = (seconds * 1e3, float("nan"))
     return rows
 
 
@@ -236,9 +242,9 @@ def main():
         "",
         "One station pulse (32 cavities) through `identify`, end to end:",
         "",
-        "| method | ms per station pulse |",
-        "| --- | ---: |",
-    ] + [f"| {k} | {v:.2f} |" for k, v in latency.items()]
+        "| method | ms, estimates only | ms, with fits to prediction and simulation |",
+        "| --- | ---: | ---: |",
+    ] + [f"| {k} | {v[0]:.2f} | {v[1]:.2f} |" for k, v in latency.items()]
     write_section("bench_sysid", "\n".join(lines))
 
 

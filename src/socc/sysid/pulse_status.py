@@ -20,17 +20,6 @@ __all__ = ["pulse_status", "scan_pulses", "STATUS_OK", "STATUS_NO_RF", "STATUS_I
 STATUS_OK, STATUS_NO_RF, STATUS_INVALID = "ok", "no-rf", "invalid"
 
 
-@njit(cache=True, inline="always")
-def _track(value, extreme, run, best, sign):
-    """Running extreme (max for sign=1, min for -1) and the longest run of samples equal to it."""
-    if sign * value > sign * extreme:
-        return value, 1, 1
-    if value == extreme:
-        run += 1
-        return extreme, run, max(best, run)
-    return extreme, 0, best
-
-
 @njit(cache=True)
 def _scan(probe, forward, clip_run):
     batch, n = probe.shape
@@ -41,52 +30,58 @@ def _scan(probe, forward, clip_run):
     start = np.zeros(batch, np.int64)
     stop = np.full(batch, n, np.int64)
     for b in range(batch):
-        e0, r0, b0 = -np.inf, 0, 0
-        e1, r1, b1 = np.inf, 0, 0
-        e2, r2, b2 = -np.inf, 0, 0
-        e3, r3, b3 = np.inf, 0, 0
-        prev = 0.0
+        hi_re = -np.inf
+        lo_re = np.inf
+        hi_im = -np.inf
+        lo_im = np.inf
+        pv = 0.0
+        pf = 0.0
         rise = 0.0
+        prev = 0.0
+        check = 0.0
         for k in range(n):
             v = probe[b, k]
             f = forward[b, k]
-            check = v.real + v.imag + f.real + f.imag
-            if not (check - check == 0.0):  # NaN or Inf somewhere
-                finite[b] = False
-                break
+            check += v.real + v.imag + f.real + f.imag
             a = v.real * v.real + v.imag * v.imag
-            if a > peak_v[b]:
-                peak_v[b] = a
+            pv = max(pv, a)
             af = f.real * f.real + f.imag * f.imag
-            if af > peak_f[b]:
-                peak_f[b] = af
+            pf = max(pf, af)
+            hi_re = max(hi_re, v.real)
+            lo_re = min(lo_re, v.real)
+            hi_im = max(hi_im, v.imag)
+            lo_im = min(lo_im, v.imag)
             if k > 0:
-                step = abs(af - prev)
-                if step > rise:
-                    rise = step
+                rise = max(rise, abs(af - prev))
             prev = af
-            e0, r0, b0 = _track(v.real, e0, r0, b0, 1.0)
-            e1, r1, b1 = _track(v.real, e1, r1, b1, -1.0)
-            e2, r2, b2 = _track(v.imag, e2, r2, b2, 1.0)
-            e3, r3, b3 = _track(v.imag, e3, r3, b3, -1.0)
-        if not finite[b]:
+        if not (check - check == 0.0):  # a NaN or Inf somewhere (the sum carries it)
+            finite[b] = False
             continue
-        # a zero extreme is not a saturation (e.g. an exactly real, noise-free signal)
-        clipped[b] = ((b0 >= clip_run and e0 != 0.0) or (b1 >= clip_run and e1 != 0.0)
-                      or (b2 >= clip_run and e2 != 0.0) or (b3 >= clip_run and e3 != 0.0))
+        peak_v[b] = pv
+        peak_f[b] = pf
         # RF window: the first strong rise and the last strong fall of |F| (a fill/flattop
-        # step is a fall too, but not the last one)
+        # step is a fall too, but not the last one); runs at the extremes (ADC saturation;
+        # a zero extreme is not a saturation)
         big = 0.3 * np.sqrt(rise)
         prev = abs(forward[b, 0])
         first = -1
         last = -1
-        for k in range(1, n):
-            af = abs(forward[b, k])
-            if first < 0 and af - prev > big:
-                first = k
-            if prev - af > big:
-                last = k
-            prev = af
+        r0 = r1 = r2 = r3 = 0
+        for k in range(n):
+            v = probe[b, k]
+            r0 = r0 + 1 if (v.real == hi_re and hi_re != 0.0) else 0
+            r1 = r1 + 1 if (v.real == lo_re and lo_re != 0.0) else 0
+            r2 = r2 + 1 if (v.imag == hi_im and hi_im != 0.0) else 0
+            r3 = r3 + 1 if (v.imag == lo_im and lo_im != 0.0) else 0
+            if r0 >= clip_run or r1 >= clip_run or r2 >= clip_run or r3 >= clip_run:
+                clipped[b] = True
+            if k > 0:
+                af = abs(forward[b, k])
+                if first < 0 and af - prev > big:
+                    first = k
+                if prev - af > big:
+                    last = k
+                prev = af
         f0 = forward[b, 0]
         start[b] = 0 if (first < 0 or f0.real * f0.real + f0.imag * f0.imag > 0.09 * peak_f[b]) else first
         stop[b] = last if last > start[b] else n
