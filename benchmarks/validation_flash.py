@@ -47,7 +47,9 @@ def main():
     decay_w12, decay_dw = decay_half_bandwidth(probe, forward, ts)
     results = {m: identify(batch, m) for m in ("physics", "inverse", "greybox", "subspace")}
     raw = identify(batch, "physics", calibration=False)
-    cal = results["physics"].extra["calibration"][1]  # (which entries, Calibration)
+    needed, calibration = results["physics"].extra["calibration"]  # which entries, their Calibration
+    residual = np.full(needed.shape, np.nan)
+    residual[needed] = calibration.residual
     hz = lambda x: x / (2 * np.pi)
     lines = [
         "# Validation on real data",
@@ -71,8 +73,8 @@ def main():
     lines += [
         "",
         "Calibration residual `|V - (F + R)|` after the fit (relative RMS): "
-        + ", ".join(f"{x:.3f}" for x in cal.residual[0]) + ".",
-        _deviations(hz(results["physics"].half_bandwidth[0]), decay_w12, cal.residual[0], np.abs(forward).max(-1)),
+        + ", ".join(f"{x:.3f}" for x in residual[0]) + ".",
+        _deviations(hz(results["physics"].half_bandwidth[0]), decay_w12, residual[0], np.abs(forward).max(-1)),
         "",
         "## Detuning (Hz)",
         "",

@@ -90,11 +90,15 @@ class ClosedLoop:
         batch = records_to_batch([record], self.config)
         decisions = self.detector.score(batch)
         alarm, status = decisions.alarm[0], decisions.status[0]
-        for c, controller in enumerate(self.controllers):
-            controller.update(bool(alarm[c]), valid=status[c] == "ok")
         flat = slice(self.config.timing.fill_end, self.config.timing.flattop_end)
+        field = np.abs(record.probe[:, flat]).mean(axis=1)
+        for c, controller in enumerate(self.controllers):
+            if isinstance(controller, LimitFinder):
+                controller.update(bool(alarm[c]), valid=status[c] == "ok", field=field[c])
+            else:
+                controller.update(bool(alarm[c]), valid=status[c] == "ok")
         self.result.setpoint.append(setpoint)
-        self.result.field.append(np.abs(record.probe[:, flat]).mean(axis=1))
+        self.result.field.append(field)
         self.result.label.append(record.label)
         self.result.alarm.append(alarm)
         self.result.status.append(status)
