@@ -176,7 +176,7 @@ def station_latency(batch):
         rows[method] = (quick * 1e3, full * 1e3)
     from socc.detect import Detector
 
-    detector = Detector().fit(batch)
+    detector = Detector(reference_pulses=min(50, batch.n_pulses)).fit(batch)
     _, seconds = _rate(lambda: detector.score(one), 1, repeat=20)
     rows["detector (physics features + decision)"] = (seconds * 1e3, float("nan"))
     return rows
@@ -244,7 +244,8 @@ def main():
         "",
         "| method | ms, estimates only | ms, with fits to prediction and simulation |",
         "| --- | ---: | ---: |",
-    ] + [f"| {k} | {v[0]:.2f} | {v[1]:.2f} |" for k, v in latency.items()]
+    ] + [f"| {k} | {v[0]:.2f} | " + (f"{v[1]:.2f}" if np.isfinite(v[1]) else "n/a") + " |"
+         for k, v in latency.items()]
     write_section("bench_sysid", "\n".join(lines))
 
 
