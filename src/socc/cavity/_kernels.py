@@ -81,14 +81,14 @@ def station_pulse(
     mode_phi, mode_gam, mode_state,
     quench_limit, growth, seed, inv_normal_q, latch, sustain, collapse_time, heating,
     cooling_time, max_wall_heat, wall_heat,
-    noise, noise_scale, probe_glitch, forward_calibration, stats_start, stats_stop,
+    noise, table, noise_scale, probe_glitch, forward_calibration, stats_start, stats_stop,
 ):
     """One RF pulse of a station with vector-sum PI control, LFD and quench physics.
 
-    Arrays over time are time-major: ``detune_offset`` (n_samples, n_cav), ``noise``
-    (3, n_samples, n_cav, 2), ``probe_glitch`` (n_samples, n_cav), and so are the outputs.
-    ``noise`` holds standard normal numbers for the probe, forward
-    and reflected channels, scaled per channel and cavity by ``noise_scale`` (3, n_cav);
+    Arrays are (n_cav, n_samples): ``detune_offset``, ``probe_glitch`` and the outputs.
+    ``noise`` (3, n_samples, n_cav, 2) holds uint16 indices into ``table`` (quantiles of the
+    standard normal distribution, see noise.py) for the probe, forward and reflected channels,
+    scaled per channel and cavity by ``noise_scale`` (3, n_cav);
     ``probe_glitch`` is added to the measured probe.
     Modifies ``mode_state`` and ``wall_heat`` in place (carried to the next pulse).
     Returns measured probe, forward, reflected (n_cav, n_samples) and per-cavity
@@ -96,11 +96,11 @@ def station_pulse(
     detuning (rad/s) over the RF pulse (samples ``stats_start`` to ``stats_stop``), and the
     peak normal-conducting area.
     """
-    n_samples, n_cav = detune_offset.shape
+    n_cav, n_samples = detune_offset.shape
     n_modes = mode_phi.shape[1]
-    probe = np.empty((n_samples, n_cav), dtype=np.complex128)
-    forward = np.empty((n_samples, n_cav), dtype=np.complex128)
-    reflected = np.empty((n_samples, n_cav), dtype=np.complex128)
+    probe = np.empty((n_cav, n_samples), dtype=np.complex128)
+    forward = np.empty((n_cav, n_samples), dtype=np.complex128)
+    reflected = np.empty((n_cav, n_samples), dtype=np.complex128)
     field = np.zeros(n_cav, dtype=np.complex128)
     area = np.zeros(n_cav)
     q0_min = np.full(n_cav, np.inf)
@@ -119,8 +119,9 @@ def station_pulse(
         # measurement and vector sum
         vs = complex(0.0, 0.0)
         for c in range(n_cav):
-            measured = field[c] + probe_glitch[k, c] + noise_scale[0, c] * complex(noise[0, k, c, 0], noise[0, k, c, 1])
-            probe[k, c] = measured
+            measured = field[c] + probe_glitch[c, k] + noise_scale[0, c] * complex(
+                table[noise[0, k, c, 0]], table[noise[0, k, c, 1]])
+            probe[c, k] = measured
             vs += vs_weight[c] * measured
         vector_sum[k] = vs / weight_norm
         # controller (PI on the delayed vector sum) and klystron
@@ -136,11 +137,12 @@ def station_pulse(
             n_stats += 1
         for c in range(n_cav):
             incident = distribution[c] * klystron
-            forward[k, c] = forward_calibration[c] * incident + noise_scale[1, c] * complex(
-                noise[1, k, c, 0], noise[1, k, c, 1])
-            reflected[k, c] = field[c] - incident + noise_scale[2, c] * complex(noise[2, k, c, 0], noise[2, k, c, 1])
+            forward[c, k] = forward_calibration[c] * incident + noise_scale[1, c] * complex(
+                table[noise[1, k, c, 0]], table[noise[1, k, c, 1]])
+            reflected[c, k] = field[c] - incident + noise_scale[2, c] * complex(
+                table[noise[2, k, c, 0]], table[noise[2, k, c, 1]])
             # detuning: offset + Lorentz-force modes
-            detune = detune_offset[k, c]
+            detune = detune_offset[c, k]
             for m in range(n_modes):
                 detune += mode_state[c, m, 0]
             # intrinsic quality factor from the normal-conducting zone

@@ -13,11 +13,21 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtri
 
-__all__ = ["gaussian_noise"]
+__all__ = ["gaussian_noise", "noise_indices", "TABLE"]
 
 _LEVELS = 1 << 16
 _TABLE = ndtri((np.arange(_LEVELS) + 0.5) / _LEVELS)
 _TABLE /= _TABLE.std()  # unit variance exactly
+
+
+TABLE = _TABLE
+
+
+def noise_indices(rng: np.random.Generator, shape) -> np.ndarray:
+    """Uniform uint16 indices into ``TABLE`` (the compiled simulator looks them up itself)."""
+    size = int(np.prod(shape))
+    raw = rng.bit_generator.random_raw((size + 3) // 4)
+    return np.asarray(raw, dtype=np.uint64).view(np.uint16)[:size].reshape(shape)
 
 
 def gaussian_noise(rng: np.random.Generator, shape) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import PulseValueError
 from ._kernels import mode_response, station_pulse
 from .faults import Fault
-from .noise import gaussian_noise
+from .noise import TABLE, noise_indices
 from .mechanics import free_evolution, mode_matrices
 from .parameters import TESLA, CavityParameters, PulseTiming, QuenchParameters
 
@@ -284,13 +284,13 @@ class Station:
 
         # measurement noise, relative to each cavity's full scale (its quench limit)
         full_scale = config.quench_limit
-        noise = gaussian_noise(rng, (3, n_s, n, 2))
+        noise = noise_indices(rng, (3, n_s, n, 2))
         noise_scale = np.sqrt(0.5) * np.stack([
             config.probe_noise * full_scale,
             config.forward_noise * full_scale / 2,
             config.reflected_noise * full_scale / 2,
         ])
-        probe_glitch = np.zeros((n_s, n), np.complex128)
+        probe_glitch = np.zeros((n, n_s), np.complex128)
         calibration = np.ones(n, np.complex128)
 
         fault_names = np.full(n, "", dtype=object)
@@ -308,7 +308,7 @@ class Station:
                 detune[c, k0:] += TWO_PI * fault.magnitude
             elif fault.kind == "probe-glitch":
                 k1 = min(k0 + max(1, int(round(fault.duration / self._dt))), n_s)
-                probe_glitch[k0:k1, c] += fault.magnitude * full_scale[c]
+                probe_glitch[c, k0:k1] += fault.magnitude * full_scale[c]
             elif fault.kind == "forward-calibration":
                 calibration[c] = (1.0 + fault.magnitude) * np.exp(1j * fault.magnitude)
 
@@ -318,14 +318,13 @@ class Station:
             config.proportional_gain, config.integral_gain, self._delay,
             self._saturation, config.klystron_smoothness,
             distribution, weight, self._w0, self._ext, 1.0 / config.intrinsic_q,
-            np.ascontiguousarray(detune.T), self._phi, self._gam, state.mode_state,
+            np.ascontiguousarray(detune), self._phi, self._gam, state.mode_state,
             config.quench_limit, quench.growth_rate, quench.seed_area, 1.0 / quench.normal_q,
             quench.latch_area, quench.sustain_fraction, quench.collapse_time, quench.heating,
             quench.cooling_time, quench.max_wall_heat, state.wall_heat,
-            noise, noise_scale, probe_glitch, calibration, timing.rf_start, timing.flattop_end,
+            noise, TABLE, noise_scale, probe_glitch, calibration, timing.rf_start, timing.flattop_end,
         )
 
-        probe, forward, reflected = (np.ascontiguousarray(x.T) for x in (probe, forward, reflected))
         label = label_from_q0(q0_min)
         faulted = (fault_names != "") & (label == 0)
         label[faulted] = 5
