@@ -46,7 +46,6 @@ def subspace_rows(batch):
     u = np.stack([batch.forward.real, batch.forward.imag], axis=-2).reshape(-1, 2, batch.n_samples)
     y = np.stack([batch.probe.real, batch.probe.imag], axis=-2).reshape(-1, 2, batch.n_samples)
     n = u.shape[0]
-    rows = []
 
     def socc_run(**kw):
         out = []

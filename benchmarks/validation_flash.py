@@ -109,7 +109,7 @@ def main():
     dw_diff = np.nanmedian(np.abs(trace_dw[0, span] + beam["dw_pul"][span])) / (2 * np.pi)
     lines += [
         f"socc's `inverse_traces` with drive = calibrated drive + beam drive and `g = 2 x {float(beam['halfbw_decay']):.1f} rad/s`",
-        f"against LLRFLibsPy's reference traces over samples 150-1250: half bandwidth median relative",
+        "against LLRFLibsPy's reference traces over samples 150-1250: half bandwidth median relative",
         f"difference {ratio:.2%}; detuning median difference {dw_diff:.1f} Hz once the sign convention is",
         "mapped (LLRFLibsPy's `dw_pul` is `w_RF - w_cavity`, socc's detuning `w_cavity - w_RF`).",
     ]

@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import PulseValueError
 from ..pulses import PulseBatch
 from ..truth import Truth
-from .faults import Fault, random_fault
+from .faults import random_fault
 from .station import PulseRecord, Station, StationConfig
 
 __all__ = ["Scenario", "SCENARIOS", "make_scenario", "Truth", "simulate", "records_to_batch"]

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ..sysid.physics import trace_row
+
 __all__ = ["fused_features"]
 
 
@@ -51,9 +53,6 @@ def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f
 
     The traces are evaluated on every ``stride``-th sample (``k % stride == 0``)."""
     batch, n = probe.shape
-    half = window // 2
-    inv_w = 1.0 / window
-    scale = 1.0 / (window * sample_time)
     out = np.full((batch, 9), np.nan)
     tw = np.empty(n)
     td = np.empty(n)
@@ -62,42 +61,10 @@ def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f
         if not ok[b]:
             continue
         s0, s1 = start[b], stop[b]
-        # windowed field peak, then the traces (as socc.sysid.physics._inverse_kernel)
-        sv = 0j
-        for j in range(window):
-            sv += probe[b, j]
-        s = sv
-        peak2 = 0.0
-        for k in range(half, n - half):
-            a = (s.real * s.real + s.imag * s.imag) * inv_w * inv_w
-            if a > peak2:
-                peak2 = a
-            if k + half < n:
-                s += probe[b, k + half] - probe[b, k - half]
-        limit2 = 0.0025 * peak2  # (5 % of the peak)^2
-        sf = 0j
-        for j in range(window):
-            sf += forward[b, j]
-        g = gain[b]
         for k in range(n):
             tw[k] = np.nan
             td[k] = np.nan
-        for k in range(half, n - half):
-            vbar = sv * inv_w
-            vbar2 = vbar.real * vbar.real + vbar.imag * vbar.imag
-            if k % stride == 0 and vbar2 > limit2 and k + half < n and peak2 > 0:
-                # (D - g Fbar) / Vbar without a complex division
-                x = ((probe[b, k + half] - probe[b, k - half]) * scale - g * sf * inv_w) * vbar.conjugate() * (
-                    sample_time / vbar2)
-                if x.real * x.real + x.imag * x.imag < 1e-4:
-                    lam = (x - x * x * 0.5 + x * x * x / 3.0 - x * x * x * x * 0.25) / sample_time
-                else:
-                    lam = np.log(1.0 + x) / sample_time
-                tw[k] = -lam.real
-                td[k] = lam.imag
-            if k + half < n:
-                sv += probe[b, k + half] - probe[b, k - half]
-                sf += forward[b, k + half] - forward[b, k - half]
+        trace_row(probe[b], forward[b], sample_time, window, 0.05, gain[b], tw, td, stride)
         count = 0
         for k in range(n):
             v = probe[b, k]

@@ -9,7 +9,6 @@ follows the contract and refuses anything else with one line naming the first pr
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 

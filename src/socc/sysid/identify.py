@@ -215,7 +215,6 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
     extra = {}
     if cal is not None:
         extra["calibration"] = cal
-    nan = np.full(status.shape, np.nan)
     if method in ("physics", "inverse", "greybox"):
         fit = physics_fit(probe, forward, ts, window=window)
         w12, dw, gain = fit["half_bandwidth"], fit["detuning"], fit["drive_gain"]

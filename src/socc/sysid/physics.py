@@ -211,45 +211,52 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
 
 
 @njit(cache=True)
-def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw):
-    batch, n = probe.shape
+def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride):
+    """Fill ``w12[k]``, ``dw[k]`` (rad/s) of one waveform from the inverse cavity equation
+    where the windowed field exceeds ``threshold`` of its peak, on samples ``k % stride == 0``;
+    other samples are left untouched (callers pre-fill NaN)."""
+    n = probe.shape[0]
     half = window // 2
     inv_w = 1.0 / window
     scale = 1.0 / (window * sample_time)
-    for b in range(batch):
-        sv = 0j
-        for j in range(window):
-            sv += probe[b, j]
-        # first pass: peak of the windowed field (squared)
-        s = sv
-        peak2 = 0.0
-        for k in range(half, n - half):
-            a = (s.real * s.real + s.imag * s.imag) * inv_w * inv_w
-            if a > peak2:
-                peak2 = a
-            if k + half < n:
-                s += probe[b, k + half] - probe[b, k - half]
-        limit2 = threshold * threshold * peak2
-        sf = 0j
-        for j in range(window):
-            sf += forward[b, j]
-        g = gain[b]
-        for k in range(half, n - half):
-            vbar = sv * inv_w
-            vbar2 = vbar.real * vbar.real + vbar.imag * vbar.imag
-            if vbar2 > limit2 and k + half < n and peak2 > 0:
-                # (D - g Fbar) / Vbar without a complex division
-                x = ((probe[b, k + half] - probe[b, k - half]) * scale - g * sf * inv_w) * vbar.conjugate() * (
-                    sample_time / vbar2)
-                if x.real * x.real + x.imag * x.imag < 1e-4:  # log(1 + x) to 1e-9 without a complex log
-                    lam = (x - x * x * 0.5 + x * x * x / 3.0 - x * x * x * x * 0.25) / sample_time
-                else:
-                    lam = np.log(1.0 + x) / sample_time
-                w12[b, k] = -lam.real
-                dw[b, k] = lam.imag
-            if k + half < n:
-                sv += probe[b, k + half] - probe[b, k - half]
-                sf += forward[b, k + half] - forward[b, k - half]
+    sv = 0j
+    for j in range(window):
+        sv += probe[j]
+    # first pass: peak of the windowed field (squared)
+    s = sv
+    peak2 = 0.0
+    for k in range(half, n - half):
+        a = (s.real * s.real + s.imag * s.imag) * inv_w * inv_w
+        if a > peak2:
+            peak2 = a
+        if k + half < n:
+            s += probe[k + half] - probe[k - half]
+    limit2 = threshold * threshold * peak2
+    sf = 0j
+    for j in range(window):
+        sf += forward[j]
+    for k in range(half, n - half):
+        vbar = sv * inv_w
+        vbar2 = vbar.real * vbar.real + vbar.imag * vbar.imag
+        if k % stride == 0 and vbar2 > limit2 and k + half < n and peak2 > 0:
+            # (D - g Fbar) / Vbar without a complex division
+            x = ((probe[k + half] - probe[k - half]) * scale - g * sf * inv_w) * vbar.conjugate() * (
+                sample_time / vbar2)
+            if x.real * x.real + x.imag * x.imag < 1e-4:  # log(1 + x) to 1e-9 without a complex log
+                lam = (x - x * x * 0.5 + x * x * x / 3.0 - x * x * x * x * 0.25) / sample_time
+            else:
+                lam = np.log(1.0 + x) / sample_time
+            w12[k] = -lam.real
+            dw[k] = lam.imag
+        if k + half < n:
+            sv += probe[k + half] - probe[k - half]
+            sf += forward[k + half] - forward[k - half]
+
+
+@njit(cache=True)
+def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw):
+    for b in range(probe.shape[0]):
+        trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1)
 
 
 def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, threshold=0.05):

@@ -22,7 +22,6 @@ residuals give ``Q``, ``S``, ``Ry``; ``K`` follows from the filter Riccati equat
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from ..errors import IdentificationError
 from ._gram import hankel_gram, upper_cholesky
