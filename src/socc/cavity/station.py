@@ -193,6 +193,7 @@ class Station:
         design = 1.05 * float(np.max(config.quench_limit))
         fill_factor = 1.0 / (1.0 - np.exp(-float(np.mean(self._rate)) * timing.fill_time))
         self._saturation = config.klystron_headroom * design / 2.0 * fill_factor
+        self._unit_envelope = self._envelope(np.ones(n))  # nominal field shape per unit set point
         self.state = _State(
             mode_state=np.zeros((n, len(modes), 2)),
             wall_heat=np.zeros(n),
@@ -264,8 +265,7 @@ class Station:
         feedforward[fill] = flat_drive * fill_factor
         feedforward[flat] = flat_drive
         feedforward = self._predistort(feedforward)
-        envelope = self._envelope(np.full(n, mean_target))
-        reference = envelope[0].astype(np.complex128) if rf_on else np.zeros(n_s, np.complex128)
+        reference = (mean_target * self._unit_envelope[0]).astype(np.complex128) if rf_on else np.zeros(n_s, np.complex128)
         gate = (fill | flat).astype(float) if rf_on else np.zeros(n_s)
         rf_gate = gate.copy()
 
@@ -276,7 +276,7 @@ class Station:
         drift_keep = np.exp(-1.0 / (timing.repetition_rate_hz * config.drift_time))
         state.drift = drift_keep * state.drift + np.sqrt(1 - drift_keep**2) * config.drift_hz * rng.standard_normal(n)
         offset_hz = config.tuner_offset_hz + state.drift + config.microphonics_hz * rng.standard_normal(n)
-        expected = mode_response(self._envelope(setpoint) ** 2, self._phi, self._gam, state.mode_state)
+        expected = mode_response((setpoint[:, None] * self._unit_envelope) ** 2, self._phi, self._gam, state.mode_state)
         flat_mean = expected[:, flat].mean(axis=1) if flat.any() else np.zeros(n)
         eta = config.piezo_efficiency
         detune = TWO_PI * offset_hz[:, None] - eta * expected - (1.0 - eta) * flat_mean[:, None]

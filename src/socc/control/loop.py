@@ -83,8 +83,8 @@ class ClosedLoop:
         self.detector.fit(batch)
         return batch, Truth.from_records(records, self.config.quench_limit)
 
-    def step(self):
-        """One controlled pulse; returns ``(PulseBatch of one pulse, Truth, decisions)``."""
+    def step(self, with_truth=True):
+        """One controlled pulse; returns ``(PulseBatch of one pulse, Truth or None, decisions)``."""
         setpoint = np.array([c.setpoint for c in self.controllers])
         record = self.station.step(setpoint)
         batch = records_to_batch([record], self.config)
@@ -102,7 +102,8 @@ class ClosedLoop:
         self.result.label.append(record.label)
         self.result.alarm.append(alarm)
         self.result.status.append(status)
-        return batch, Truth.from_records([record], self.config.quench_limit), decisions
+        truth = Truth.from_records([record], self.config.quench_limit) if with_truth else None
+        return batch, truth, decisions
 
     def run(self, n_pulses, progress=None, sink=None):
         """Reference, then ``n_pulses`` controlled pulses; ``sink(batch, truth, decisions)`` sees each."""
@@ -110,7 +111,7 @@ class ClosedLoop:
         if sink is not None:
             sink(batch, truth, None)
         for _ in range(n_pulses):
-            out = self.step()
+            out = self.step(with_truth=sink is not None)
             if sink is not None:
                 sink(*out)
             if progress is not None:

@@ -140,9 +140,6 @@ def _prepare_forward(batch, calibration):
     forward = batch.forward
     if calibration is False or batch.reflected is None:
         return forward, None
-    amplitude = np.abs(np.nan_to_num(batch.forward))
-    common = (amplitude / np.maximum(amplitude.max(-1, keepdims=True), 1e-300)).mean(axis=1, keepdims=True)
-    on, decay = rf_windows(common)
     if calibration == "auto":
         sub = slice(None, None, 7)  # a sample in seven is plenty to see a 2 % mismatch
         with np.errstate(all="ignore"):
@@ -154,6 +151,9 @@ def _prepare_forward(batch, calibration):
         needed = np.ones(batch.shape[:2], bool)
     if not needed.any():
         return forward, None
+    amplitude = np.abs(np.nan_to_num(batch.forward))
+    common = (amplitude / np.maximum(amplitude.max(-1, keepdims=True), 1e-300)).mean(axis=1, keepdims=True)
+    on, decay = rf_windows(common)
     index = np.nonzero(needed)
     on_b = np.broadcast_to(on, batch.shape)[index]
     decay_b = np.broadcast_to(decay, batch.shape)[index]
