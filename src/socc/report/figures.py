@@ -49,7 +49,8 @@ def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None):
         wave = data[pulse, cavity]
         ax_a.plot(t_us, np.abs(wave), color=colour, lw=1.2, label=name)
         amplitude = np.abs(wave)
-        phase = np.where(amplitude > 0.02 * amplitude.max(), np.degrees(np.angle(wave)), np.nan)
+        # unwrapped, so a phase near 180 degrees does not flicker between +180 and -180
+        phase = np.where(amplitude > 0.02 * amplitude.max(), np.degrees(np.unwrap(np.angle(wave))), np.nan)
         ax_p.plot(t_us, phase, color=colour, lw=1.0, label=name)
     _phases(ax_a, spans)
     _phases(ax_p, spans)
