@@ -200,7 +200,7 @@ class SOCCController:
                 # no quench seen up to here: the limit is at least this
                 self.limit_estimate = max(self.limit_estimate, target)
                 reason = "no quench: rising"
-        target = float(np.clip(target, self.floor, self.hard_max))
+        target = min(max(float(target), self.floor), self.hard_max)
         if target > before + self.max_rise:
             target = before + self.max_rise
         self._setpoint = target
