@@ -19,12 +19,18 @@ __all__ = ["cavity_zoh", "mode_response", "station_pulse"]
 
 @njit(cache=True)
 def _zoh_step(v, forward, rate, detune, ext, dt):
+    """Exact ZOH step. For |a Ts| < 5e-3 (the usual case at 1 MHz) ``exp(a Ts)`` and
+    ``(exp(a Ts) - 1)/a`` come from their Taylor series to 6th order, exact to 1e-17; above,
+    from the complex exponential."""
     a = complex(-rate, detune)
-    p = cmath.exp(a * dt)
-    if abs(a * dt) > 1e-12:
-        gain = (p - 1.0) / a
+    x = a * dt
+    if x.real * x.real + x.imag * x.imag < 2.5e-5:
+        series = 1.0 + x * (0.5 + x * (1.0 / 6.0 + x * (1.0 / 24.0 + x * (1.0 / 120.0 + x / 720.0))))
+        p = 1.0 + x * series
+        gain = dt * series
     else:
-        gain = complex(dt, 0.0)
+        p = cmath.exp(x)
+        gain = (p - 1.0) / a
     return p * v + gain * 2.0 * ext * forward
 
 
@@ -157,20 +163,21 @@ def station_pulse(
             amplitude = abs(field[c])
             field[c] = _zoh_step(field[c], incident, rate, detune, ext[c], dt)
             # quench zone and wall heat
-            local_limit = quench_limit[c] * math.sqrt(1.0 - wall_heat[c])
+            local_limit = quench_limit[c] * (math.sqrt(1.0 - wall_heat[c]) if wall_heat[c] > 0.0 else 1.0)
             e = amplitude / local_limit
             theta = sustain + (1.0 - sustain) / (1.0 + area[c] / latch)
             if e > theta:
                 area[c] = (area[c] + seed) * math.exp(growth * (e * e - theta * theta) * dt) - seed
-            else:
+            elif area[c] > 0.0:  # a zone below threshold collapses (nothing to do without one)
                 decay = max(growth * (e * e - theta * theta), -1.0 / collapse_time)
                 area[c] = area[c] * math.exp(decay * dt)
             if area[c] > 1.0:
                 area[c] = 1.0
             if area[c] > area_max[c]:
                 area_max[c] = area[c]
-            ratio = amplitude / quench_limit[c]
-            wall_heat[c] += dt * (heating * area[c] * ratio * ratio - wall_heat[c] / cooling_time)
+            if area[c] > 0.0 or wall_heat[c] > 0.0:
+                ratio = amplitude / quench_limit[c]
+                wall_heat[c] += dt * (heating * area[c] * ratio * ratio - wall_heat[c] / cooling_time)
             if wall_heat[c] > max_wall_heat:
                 wall_heat[c] = max_wall_heat
             elif wall_heat[c] < 0.0:
