@@ -77,6 +77,15 @@ class LimitFinder:
         limit = mid * (1 - self.onset_offset)
         return limit, float(np.hypot(half, 0.5 * self.onset_offset * mid))
 
+    def _converged_or(self, next_setpoint, reason):
+        """Stop when the bracket is narrow enough, else go on to ``next_setpoint``."""
+        if self.high - self.low <= self.tolerance * self.high:
+            self.phase = "done"
+            self._setpoint = self.low * (1 - self.back_off)
+            return "converged"
+        self._setpoint = next_setpoint
+        return reason
+
     def _settle(self):
         self.phase, self.wait = "settle", self.settle_pulses
         self._setpoint = self.low * (1 - self.back_off)
@@ -107,14 +116,8 @@ class LimitFinder:
                 self.wait = self.settle_pulses  # still heating: keep waiting
             self.wait -= 1
             if self.wait <= 0:
-                if self.high - self.low <= self.tolerance * self.high:
-                    self.phase = "done"
-                    self._setpoint = self.low * (1 - self.back_off)
-                    reason = "converged"
-                else:
-                    self.phase, self.dwell = "bisect", 0
-                    self._setpoint = 0.5 * (self.low + self.high)
-                    reason = "bisect: testing the midpoint"
+                self.phase, self.dwell = "bisect", 0
+                reason = self._converged_or(0.5 * (self.low + self.high), "bisect: testing the midpoint")
             else:
                 reason = "settling"
         else:  # bisect
@@ -127,14 +130,8 @@ class LimitFinder:
                 self.dwell += 1
                 if self.dwell >= self.dwell_pulses:
                     self.low, self.low_field = before, measured
-                    if self.high - self.low <= self.tolerance * self.high:
-                        self.phase = "done"
-                        self._setpoint = self.low * (1 - self.back_off)
-                        reason = "converged"
-                    else:
-                        self.dwell = 0
-                        self._setpoint = 0.5 * (self.low + self.high)
-                        reason = "quiet: raise the lower bracket"
+                    self.dwell = 0
+                    reason = self._converged_or(0.5 * (self.low + self.high), "quiet: raise the lower bracket")
                 else:
                     reason = "dwelling"
         self.audit.append((self.pulses, before, self._setpoint, quench, valid, reason))

@@ -44,18 +44,21 @@ def _run(A, B, C, D, K, u, y, x0, use_k):
     return out
 
 
+def _batch(a, shape):
+    """``a`` broadcast to the leading ``shape`` and flattened to (batch, ...) float64, contiguous."""
+    a = np.asarray(a, dtype=float)
+    return np.ascontiguousarray(np.broadcast_to(a, shape + a.shape[-2:]).reshape((-1,) + a.shape[-2:]))
+
+
 def _flat(A, B, C, D, u, initial_state):
     shape = A.shape[:-2]
     n = A.shape[-1]
-    flat = lambda a: np.ascontiguousarray(np.broadcast_to(a, shape + a.shape[-2:]).reshape((-1,) + a.shape[-2:]),
-                                          dtype=float)
-    u = np.ascontiguousarray(np.broadcast_to(u, shape + np.shape(u)[-2:]).reshape((-1,) + np.shape(u)[-2:]),
-                             dtype=float)
+    u = _batch(u, shape)
     if initial_state is None:
         x0 = np.zeros((u.shape[0], n))
     else:
         x0 = np.ascontiguousarray(np.broadcast_to(initial_state, shape + (n,)).reshape(-1, n), dtype=float)
-    return shape, flat(A), flat(B), flat(C), flat(D), u, x0
+    return shape, _batch(A, shape), _batch(B, shape), _batch(C, shape), _batch(D, shape), u, x0
 
 
 def simulate_state_space(A, B, C, D, u, initial_state=None):
@@ -67,8 +70,5 @@ def simulate_state_space(A, B, C, D, u, initial_state=None):
 
 def predict_state_space(A, B, C, D, K, u, y, initial_state=None):
     shape, A, B, C, D, u, x0 = _flat(A, B, C, D, u, initial_state)
-    K = np.ascontiguousarray(np.broadcast_to(K, shape + K.shape[-2:]).reshape((-1,) + K.shape[-2:]), dtype=float)
-    y = np.ascontiguousarray(np.broadcast_to(y, shape + np.shape(y)[-2:]).reshape((-1,) + np.shape(y)[-2:]),
-                             dtype=float)
-    out = _run(A, B, C, D, K, u, y, x0, True)
+    out = _run(A, B, C, D, _batch(K, shape), u, _batch(y, shape), x0, True)
     return out.reshape(shape + out.shape[-2:])
