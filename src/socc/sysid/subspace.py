@@ -25,6 +25,8 @@ import numpy as np
 
 from ..errors import IdentificationError
 from ._gram import hankel_gram, upper_cholesky
+from ._lapack import LAPACK
+from ._moesp_kernel import moesp_observability
 from .model import StateSpaceModel
 from .riccati import kalman_gain
 
@@ -181,6 +183,43 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
     return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
 
 
+def _moesp_observability(w, layout, s, m, l, n, natural_gram):
+    """Compiled MOESP to gamma, A, C and the singular values (:mod:`._moesp_kernel`)."""
+    batch, ls = w.shape[0], l * s
+    if natural_gram:  # B, D and the covariances read the natural order
+        gram = hankel_gram(w, 2 * s)
+        permuted = gram[:, layout.permuted[:, None], layout.permuted[None, :]]
+    else:
+        gram, permuted = None, hankel_gram(w, 2 * s, layout.permuted)
+    gamma = np.full((batch, ls, n), np.nan)
+    A = np.full((batch, n, n), np.nan)
+    C = np.full((batch, l, n), np.nan)
+    singular_values = np.full((batch, ls), np.nan)
+    valid = np.zeros(batch, bool)
+    moesp_observability(permuted, m, l, s, n, LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
+                        gamma, A, C, singular_values, valid)
+    return gamma, A, C, singular_values, valid, gram
+
+
+def _n4sid_observability(w, layout, s, m, l, n):
+    """N4SID: the oblique projection's SVD through the Gram matrix (numpy, batched)."""
+    ls, ms = l * s, m * s
+    gram = hankel_gram(w, 2 * s)
+    permuted = gram[:, layout.permuted[:, None], layout.permuted[None, :]]
+    output_scale = np.sqrt(np.abs(np.einsum("bii->b", _sub(gram, layout.yf, layout.yf))))
+    _, valid = upper_cholesky(permuted, 2 * ms, overwrite=True)
+    theta = _regression(gram, layout.yf, np.concatenate([layout.uf, layout.wp]))
+    theta_w = theta[:, :, layout.uf.size:]
+    product = theta_w @ _sub(gram, layout.wp, layout.wp) @ _t(theta_w)
+    product = np.where(valid[:, None, None], product, np.eye(ls))
+    eigval, eigvec = np.linalg.eigh(0.5 * (product + _t(product)))
+    singular_values = np.sqrt(np.maximum(eigval[:, ::-1], 0.0))
+    valid &= singular_values[:, 0] > 1e-10 * output_scale  # outputs that carry no response
+    gamma = eigvec[:, :, ::-1][:, :, :n] * np.sqrt(singular_values[:, None, :n])
+    A, C = _observability_to_ac(gamma, l)
+    return gamma, A, C, singular_values, valid, gram
+
+
 def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices):
     batch, m, n_samples = u.shape
     l, s, n = y.shape[1], int(block_rows), int(order)
@@ -190,35 +229,16 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
     layout = _Layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
     ls = l * s
-    if method == "moesp" and not input_matrices:
-        # eigenvalues only: the Gram matrix in SLICOT's order is all that is needed
-        permuted = hankel_gram(w, 2 * s, layout.permuted)
-        output_scale = np.sqrt(np.abs(np.einsum("bii->b", permuted[:, -ls:, -ls:])))
-        gram = None
-    else:
-        gram = hankel_gram(w, 2 * s)
-        permuted = gram[:, layout.permuted[:, None], layout.permuted[None, :]]
-        output_scale = np.sqrt(np.abs(np.einsum("bii->b", _sub(gram, layout.yf, layout.yf))))
-    R, valid = upper_cholesky(permuted, 2 * m * s, overwrite=True)
-    valid &= finite
-    ms = m * s
     if method == "moesp":
-        blk = R[:, ms:2 * ms + ls, 2 * ms + ls:]
-        product = _t(blk) @ blk
+        gamma, A, C, singular_values, valid, gram = _moesp_observability(w, layout, s, m, l, n, input_matrices)
+        valid &= finite
+        # invalid entries get a harmless finite basis for the batched steps below (and NaN at the end)
+        gamma[~valid] = np.eye(l * s, n)
+        A[~valid] = 0.0
+        C[~valid] = gamma[~valid][:, :l]
     else:
-        theta = _regression(gram, layout.yf, np.concatenate([layout.uf, layout.wp]))
-        theta_w = theta[:, :, layout.uf.size:]
-        product = theta_w @ _sub(gram, layout.wp, layout.wp) @ _t(theta_w)
-    product = np.where(valid[:, None, None], product, np.eye(product.shape[-1]))
-    eigval, eigvec = np.linalg.eigh(0.5 * (product + _t(product)))
-    singular_values = np.sqrt(np.maximum(eigval[:, ::-1], 0.0))
-    valid &= singular_values[:, 0] > 1e-10 * output_scale  # outputs that carry no response
-    basis = eigvec[:, :, ::-1][:, :, :n]
-    if method == "moesp":
-        gamma = basis
-    else:
-        gamma = basis * np.sqrt(singular_values[:, None, :n])
-    A, C = _observability_to_ac(gamma, l)
+        gamma, A, C, singular_values, valid, gram = _n4sid_observability(w, layout, s, m, l, n)
+        valid &= finite
     nan = lambda *shape: np.full((batch,) + shape, np.nan)
     if input_matrices:
         B, D, noise = _input_and_noise(gram, layout, gamma, A, C, m, l, n_columns, covariances)

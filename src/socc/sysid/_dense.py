@@ -1,0 +1,239 @@
+"""Compiled dense linear algebra for the small matrices of one pulse (80 x 80 and below).
+
+LAPACK through numpy costs more in call overhead, copies and workspace queries than in
+arithmetic at these sizes (a 20 x 20 ``eigh`` ~28 us per matrix on the benchmark machine, of
+which OpenBLAS's blocked tridiagonalisation is most); these kernels run inside one compiled
+loop over the batch instead, with the bare LAPACK routines of :mod:`._lapack` where those win.
+Each is checked against numpy/LAPACK in ``tests/sysid/test_dense.py``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_FAST = {"reassoc", "contract"}  # vectorise reductions; NaN/Inf semantics are kept
+
+
+@njit(cache=True, fastmath=_FAST)
+def _tridiagonalize(a, d, e):
+    """Householder reduction of symmetric ``a`` (overwritten) to diagonal d, subdiagonal e."""
+    n = a.shape[0]
+    v = np.empty(n)
+    p = np.empty(n)
+    for k in range(n - 2):
+        norm = 0.0
+        for i in range(k + 1, n):
+            norm += a[i, k] * a[i, k]
+        norm = np.sqrt(norm)
+        d[k] = a[k, k]
+        if norm == 0.0:
+            e[k] = 0.0
+            continue
+        alpha = -norm if a[k + 1, k] >= 0 else norm
+        e[k] = alpha
+        vv = 0.0
+        for i in range(k + 1, n):
+            v[i] = a[i, k]
+        v[k + 1] -= alpha
+        for i in range(k + 1, n):
+            vv += v[i] * v[i]
+        beta = 2.0 / vv
+        vp = 0.0
+        for i in range(k + 1, n):
+            s = 0.0
+            for j in range(k + 1, n):
+                s += a[i, j] * v[j]
+            p[i] = beta * s
+            vp += v[i] * p[i]
+        half = 0.5 * beta * vp
+        for i in range(k + 1, n):
+            p[i] -= half * v[i]
+        for i in range(k + 1, n):
+            for j in range(k + 1, n):
+                a[i, j] -= v[i] * p[j] + p[i] * v[j]
+    if n >= 2:
+        d[n - 2] = a[n - 2, n - 2]
+        e[n - 2] = a[n - 1, n - 2]
+    d[n - 1] = a[n - 1, n - 1]
+    e[n - 1] = 0.0
+
+
+@njit(cache=True)
+def symmetric_eigenvalues(a, dsterf):
+    """Eigenvalues of symmetric ``a`` (not modified), descending; NaN if they do not converge.
+
+    Householder tridiagonalisation here, then LAPACK's root-free QL (``dsterf``).
+    """
+    n = a.shape[0]
+    work = a.copy()
+    d = np.empty(n)
+    e = np.empty(n)
+    _tridiagonalize(work, d, e)
+    size = np.array([n], np.int32)
+    info = np.zeros(1, np.int32)
+    dsterf(size.ctypes, d.ctypes, e.ctypes, info.ctypes)
+    if info[0] != 0:
+        d[:] = np.nan
+    return d[::-1].copy()
+
+
+@njit(cache=True, fastmath=_FAST)
+def _orthonormalize(q):
+    """Modified Gram-Schmidt twice on the columns of q (size, n); False if rank-deficient."""
+    size, n = q.shape
+    for j in range(n):
+        for _ in range(2):
+            for i in range(j):
+                dot = 0.0
+                for r in range(size):
+                    dot += q[r, i] * q[r, j]
+                for r in range(size):
+                    q[r, j] -= dot * q[r, i]
+        norm = 0.0
+        for r in range(size):
+            norm += q[r, j] * q[r, j]
+        norm = np.sqrt(norm)
+        if not norm > 1e-300:
+            return False
+        for r in range(size):
+            q[r, j] /= norm
+    return True
+
+
+@njit(cache=True)
+def _small_symmetric_eig(t):
+    """Cyclic Jacobi on a small symmetric matrix: eigenvalues (descending) and vectors."""
+    n = t.shape[0]
+    a = t.copy()
+    v = np.eye(n)
+    for _ in range(50):
+        off = 0.0
+        for i in range(n):
+            for j in range(i + 1, n):
+                off += a[i, j] * a[i, j]
+        scale = 0.0
+        for i in range(n):
+            scale += a[i, i] * a[i, i]
+        if off <= 1e-32 * scale or off == 0.0:
+            break
+        for p in range(n):
+            for q in range(p + 1, n):
+                if a[p, q] == 0.0:
+                    continue
+                theta = (a[q, q] - a[p, p]) / (2.0 * a[p, q])
+                tt = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                c = 1.0 / np.sqrt(tt * tt + 1.0)
+                s = tt * c
+                for k in range(n):
+                    akp, akq = a[k, p], a[k, q]
+                    a[k, p] = c * akp - s * akq
+                    a[k, q] = s * akp + c * akq
+                for k in range(n):
+                    apk, aqk = a[p, k], a[q, k]
+                    a[p, k] = c * apk - s * aqk
+                    a[q, k] = s * apk + c * aqk
+                for k in range(n):
+                    vkp, vkq = v[k, p], v[k, q]
+                    v[k, p] = c * vkp - s * vkq
+                    v[k, q] = s * vkp + c * vkq
+    values = np.empty(n)
+    for i in range(n):
+        values[i] = a[i, i]
+    order = np.argsort(-values)
+    return values[order], v[:, order].copy()
+
+
+@njit(cache=True, fastmath=_FAST)
+def dominant_subspace(p, n, largest, max_iterations=400):
+    """Orthonormal eigenvectors (size, n) of the ``n`` largest eigenvalues of symmetric ``p``.
+
+    Subspace iteration with a Rayleigh-Ritz step, started from the ``n`` columns of ``p``
+    with the largest diagonal; it converges at the rate ``lambda_(n+1) / lambda_n`` per step
+    (a few steps when the order is clear). ``largest`` is the largest eigenvalue (scale of
+    the convergence test). Returns the vectors, their eigenvalues and whether it converged.
+    """
+    size = p.shape[0]
+    q = np.empty((size, n))
+    diag = np.empty(size)
+    for i in range(size):
+        diag[i] = p[i, i]
+    start = np.argsort(-diag)
+    for j in range(n):
+        for r in range(size):
+            q[r, j] = p[r, start[j]]
+    if not _orthonormalize(q):
+        for j in range(n):
+            for r in range(size):
+                q[r, j] = 1.0 if r == start[j] else 0.0
+    z = np.empty((size, n))
+    t = np.empty((n, n))
+    converged = False
+    tolerance = 1e-14 * largest
+    for _ in range(max_iterations):
+        for r in range(size):
+            for j in range(n):
+                s = 0.0
+                for k in range(size):
+                    s += p[r, k] * q[k, j]
+                z[r, j] = s
+        for i in range(n):
+            for j in range(n):
+                s = 0.0
+                for r in range(size):
+                    s += q[r, i] * z[r, j]
+                t[i, j] = s
+        residual = 0.0
+        for r in range(size):
+            for j in range(n):
+                s = z[r, j]
+                for i in range(n):
+                    s -= q[r, i] * t[i, j]
+                residual += s * s
+        if np.sqrt(residual) <= tolerance:
+            converged = True
+            break
+        q[:, :] = z
+        if not _orthonormalize(q):
+            break
+    t = 0.5 * (t + t.T)
+    values, vectors = _small_symmetric_eig(t)
+    return q @ vectors, values, converged
+
+
+@njit(cache=True)
+def solve_small(lhs, rhs):
+    """``lhs x = rhs`` by Gaussian elimination with partial pivoting; NaN where singular."""
+    n = lhs.shape[0]
+    a = lhs.copy()
+    x = rhs.copy()
+    scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            scale = max(scale, abs(a[i, j]))
+    for k in range(n):
+        pivot_row = k
+        for i in range(k + 1, n):
+            if abs(a[i, k]) > abs(a[pivot_row, k]):
+                pivot_row = i
+        if not abs(a[pivot_row, k]) > 1e-14 * scale:
+            x[:, :] = np.nan
+            return x
+        if pivot_row != k:
+            for j in range(n):
+                a[k, j], a[pivot_row, j] = a[pivot_row, j], a[k, j]
+            for j in range(x.shape[1]):
+                x[k, j], x[pivot_row, j] = x[pivot_row, j], x[k, j]
+        for i in range(k + 1, n):
+            f = a[i, k] / a[k, k]
+            for j in range(k, n):
+                a[i, j] -= f * a[k, j]
+            for j in range(x.shape[1]):
+                x[i, j] -= f * x[k, j]
+    for k in range(n - 1, -1, -1):
+        for j in range(x.shape[1]):
+            s = x[k, j]
+            for i in range(k + 1, n):
+                s -= a[k, i] * x[i, j]
+            x[k, j] = s / a[k, k]
+    return x

@@ -1,0 +1,88 @@
+"""Compiled MOESP from the Gram matrix to ``A``, ``C`` and the singular values, per pulse.
+
+The steps of :func:`socc.sysid.moesp` after the Gram matrix, in one loop over the batch:
+the Cholesky factor of the ``[Uf Up Yp]`` rows (LAPACK ``dpotrf``), the ``Yf`` columns by a
+triangular solve (BLAS ``dtrsm``), ``P = blk' blk`` (BLAS ``dsyrk``) of the block ``R[Up Yp, Yf]`` (whose
+singular values SLICOT IB01AD reports), all eigenvalues of ``P`` and its ``n`` dominant
+eigenvectors (the extended observability matrix), and ``A`` from the shift equation. Pulses
+that fail a check get ``valid = False`` and NaN; nothing raises.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ._dense import dominant_subspace, solve_small, symmetric_eigenvalues
+
+
+@njit(cache=True)
+def moesp_observability(permuted, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf, gamma, A, C, sv, valid):
+    """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
+    from the Gram matrices ``permuted (b, size, size)`` in SLICOT's order ``[Uf Up Yp Yf]``."""
+    batch, size = permuted.shape[0], permuted.shape[1]
+    ms, ls = m * s, l * s
+    n_factor = 2 * ms + ls
+    work = np.empty((size, size))
+    p = np.empty((ls, ls))
+    lower = np.array([ord("L")], np.int8)
+    right = np.array([ord("R")], np.int8)
+    trans = np.array([ord("T")], np.int8)
+    nonunit = np.array([ord("N")], np.int8)
+    n_rows = np.array([n_factor], np.int32)
+    n_cols = np.array([ls], np.int32)
+    lda = np.array([size], np.int32)
+    one = np.ones(1)
+    zero = np.zeros(1)
+    n_past = np.array([ms + ls], np.int32)
+    info = np.zeros(1, np.int32)
+    for b in range(batch):
+        g = permuted[b]
+        ok = True
+        for i in range(size):
+            if not (g[i, i] > 0.0 and np.isfinite(g[i, i])):
+                ok = False
+        if not ok:
+            continue
+        work[:, :] = g
+        # a relative jitter far below the data's precision keeps the factorisation defined
+        for i in range(size):
+            work[i, i] += 1e-13 * g[i, i]
+        dpotrf(lower.ctypes, n_rows.ctypes, work.ctypes, lda.ctypes, info.ctypes)
+        if info[0] != 0:
+            continue
+        # the input pivots measure the excitation: below 1e-6 of the column scale the data
+        # do not determine the row space (no RF, constant signals)
+        for i in range(2 * ms):
+            if not work[i, i] > 1e-6 * np.sqrt(g[i, i]):
+                ok = False
+        if not ok:
+            continue
+        # R[:n_factor, n_factor:] = R11^-T G12: in the Fortran view B := B L^-T
+        dtrsm(right.ctypes, lower.ctypes, trans.ctypes, nonunit.ctypes, n_cols.ctypes, n_rows.ctypes,
+              one.ctypes, work.ctypes, lda.ctypes, work[0, n_factor:].ctypes, lda.ctypes)
+        # P = blk' blk: in the Fortran view blk' is the ls x (ms + ls) block at (n_factor, ms)
+        dsyrk(lower.ctypes, nonunit.ctypes, n_cols.ctypes, n_past.ctypes, one.ctypes,
+              work[ms, n_factor:].ctypes, lda.ctypes, zero.ctypes, p.ctypes, n_cols.ctypes)
+        for i in range(ls):
+            for j in range(i):
+                p[i, j] = p[j, i]
+        eig = symmetric_eigenvalues(p, dsterf)
+        scale = 0.0
+        for i in range(n_factor, size):
+            scale += g[i, i]
+        if not (eig[0] > 1e-20 * scale and np.isfinite(eig[0])):
+            continue  # outputs that carry no response
+        for i in range(ls):
+            sv[b, i] = np.sqrt(max(eig[i], 0.0))
+        q, _, _ = dominant_subspace(p, n, eig[0])
+        up = q[:ls - l]
+        down = q[l:]
+        a = solve_small(up.T @ up, up.T @ down)
+        if not np.all(np.isfinite(a)):
+            sv[b, :] = np.nan
+            continue
+        gamma[b] = q
+        A[b] = a
+        C[b] = q[:l]
+        valid[b] = True
