@@ -1,6 +1,6 @@
 """Correlation (Gram) matrix of block Hankel matrices, batched, and its Cholesky factor.
 
-For signals ``w`` shaped (batch, c, n_samples) and ``2s`` block rows, the block Hankel matrix
+For signals ``w = [u; y]`` shaped (batch, c, n_samples) and ``2s`` block rows, the block Hankel matrix
 ``H`` (N x 2sc, N = n_samples - 2s + 1) has block column ``j`` equal to ``w[:, j:j+N]^T``.
 Its Gram matrix ``G = H^T H`` is made of the lagged products
 
@@ -9,7 +9,8 @@ Its Gram matrix ``G = H^T H`` is made of the lagged products
 which are computed from the first block row ``T(0, d)`` (a compiled, register-blocked kernel) and the
 recursion ``T(i, j) = T(i-1, j-1) + w[:, N+i-1] w[:, N+j-1]^T - w[:, i-1] w[:, j-1]^T``. This is
 the correlation approach of SLICOT's IB01MD with ALG = 'C' (Sima 1996), at a cost of about
-``2s c^2 N`` multiply-adds per pulse instead of ``(2sc)^2 N``.
+``2s c^2 N`` multiply-adds per pulse instead of ``(2sc)^2 N``. The kernels read ``u`` and ``y``
+in place (channel ``a < m`` of ``w`` is ``u[a]``, the others ``y[a - m]``): no stacked copy.
 """
 
 from __future__ import annotations
@@ -17,9 +18,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["hankel_gram", "upper_cholesky"]
+__all__ = ["hankel_gram", "first_block_row", "finite_pulses", "upper_cholesky"]
 
 _FAST = {"reassoc", "contract"}
+
+
+@njit(cache=True, inline="always")
+def _channel(u, y, b, a):
+    """Channel ``a`` of pulse ``b`` of ``w = [u; y]`` (a view)."""
+    m = u.shape[1]
+    return u[b, a] if a < m else y[b, a - m]
 
 
 @njit(cache=True, fastmath=_FAST, boundscheck=False)
@@ -57,87 +65,124 @@ def _lagged_block(x0, x1, x2, x3, z0, z1, z2, z3, n):
 
 
 @njit(cache=True)
-def _first_block_row(w, n_blocks, out):
+def finite_pulses(u, y):
+    """Per pulse: are all samples of ``u`` and ``y`` finite?"""
+    out = np.ones(u.shape[0], np.bool_)
+    for b in range(u.shape[0]):
+        for x in (u[b], y[b]):
+            for row in range(x.shape[0]):
+                for k in range(x.shape[1]):
+                    if not np.isfinite(x[row, k]):
+                        out[b] = False
+    return out
+
+
+def first_block_row(u, y, n_blocks):
+    """``T(0, d)``, shaped (batch, n_blocks, c, c), of C-contiguous float64 ``u``, ``y``."""
+    c = u.shape[1] + y.shape[1]
+    out = np.empty((u.shape[0], n_blocks, c, c))
+    _first_block_row(u, y, n_blocks, out)
+    return out
+
+
+@njit(cache=True)
+def _first_block_row(u, y, n_blocks, out):
     """``out[b, d, a, e] = sum_{k<N} w[b, a, k] w[b, e, k + d]`` in blocks of 4 channels x 4 lags
     (the last block of each repeats its last channel/lag and discards the copies)."""
-    batch, c, n_samples = w.shape
+    batch, n_samples = u.shape[0], u.shape[2]
+    c = u.shape[1] + y.shape[1]
     n = n_samples - n_blocks + 1
     for b in range(batch):
         for a0 in range(0, c, 4):
-            i0, i1, i2, i3 = a0, min(a0 + 1, c - 1), min(a0 + 2, c - 1), min(a0 + 3, c - 1)
-            x0, x1, x2, x3 = w[b, i0, :n], w[b, i1, :n], w[b, i2, :n], w[b, i3, :n]
+            x0 = _channel(u, y, b, a0)[:n]
+            x1 = _channel(u, y, b, min(a0 + 1, c - 1))[:n]
+            x2 = _channel(u, y, b, min(a0 + 2, c - 1))[:n]
+            x3 = _channel(u, y, b, min(a0 + 3, c - 1))[:n]
             for e in range(c):
+                we = _channel(u, y, b, e)
                 for d0 in range(0, n_blocks, 4):
                     j1, j2, j3 = min(d0 + 1, n_blocks - 1), min(d0 + 2, n_blocks - 1), min(d0 + 3, n_blocks - 1)
-                    s = _lagged_block(x0, x1, x2, x3, w[b, e, d0:d0 + n], w[b, e, j1:j1 + n],
-                                      w[b, e, j2:j2 + n], w[b, e, j3:j3 + n], n)
+                    s = _lagged_block(x0, x1, x2, x3, we[d0:d0 + n], we[j1:j1 + n], we[j2:j2 + n], we[j3:j3 + n], n)
                     for i in range(min(4, c - a0)):
                         for j in range(min(4, n_blocks - d0)):
                             out[b, d0 + j, a0 + i, e] = s[4 * i + j]
 
 
-def hankel_gram(w: np.ndarray, n_blocks: int, order: np.ndarray | None = None) -> np.ndarray:
-    """Gram matrix ``H^T H`` of the block Hankel matrix of ``w`` with ``n_blocks`` block columns.
+def hankel_gram(u: np.ndarray, y: np.ndarray, n_blocks: int, order: np.ndarray | None = None,
+                first: np.ndarray | None = None) -> np.ndarray:
+    """Gram matrix ``H^T H`` of the block Hankel matrix of ``w = [u; y]`` with ``n_blocks`` block columns.
 
     Parameters
     ----------
-    w : ndarray, shape (batch, c, n_samples), float64
+    u, y : ndarray, shapes (batch, m, n_samples) and (batch, l, n_samples), float64
     n_blocks : int
         ``2s``.
 
     order : ndarray of int, optional
         A permutation of the natural indices: row/column ``i`` of the result is natural index
         ``order[i]`` (written directly, without a permuted copy).
+    first : ndarray, optional
+        :func:`first_block_row` of ``u``, ``y``, if the caller has it.
 
     Returns
     -------
     ndarray, shape (batch, n_blocks * c, n_blocks * c)
         Index ``j*c + ch`` is channel ``ch`` of block column ``j`` (time shift ``j``).
     """
-    w = np.ascontiguousarray(w, dtype=float)
-    batch, c, n_samples = w.shape
+    u = np.ascontiguousarray(u, dtype=float)
+    y = np.ascontiguousarray(y, dtype=float)
+    batch, n_samples = u.shape[0], u.shape[2]
+    c = u.shape[1] + y.shape[1]
     n = n_samples - n_blocks + 1
-    first = np.empty((batch, n_blocks, c, c))
-    _first_block_row(w, n_blocks, first)
+    first = first_block_row(u, y, n_blocks) if first is None else first
     size = n_blocks * c
     order = np.arange(size) if order is None else np.asarray(order, dtype=np.int64)
     out = np.empty((batch, size, size))
-    _fill_gram(first, w, n, order, out)
+    _fill_gram(first, u, y, n, order, out)
     return out
 
 
-@njit(cache=True, boundscheck=False)
-def _fill_gram(first, w, n, order, out):
-    """Block (i, j) of the Gram matrix from T(0, j - i) and the edge corrections (natural
-    order, both triangles), then gathered row by row into ``out[b, r, :] = G[order[r], order]``."""
+@njit(cache=True)
+def _fill_gram(first, u, y, n, order, out):
     batch, n_blocks, c, _ = first.shape
     size = n_blocks * c
     natural = np.empty((size, size))
-    tail = np.zeros(size)  # tail[i c + a] = w[a, N + i - 1], head[i c + a] = w[a, i - 1] (i >= 1)
-    head = np.zeros(size)
+    edges = np.zeros((2, size))
     for b in range(batch):
+        gram_into(first[b], u, y, b, n, order, natural, edges, out[b])
+
+
+@njit(cache=True, boundscheck=False)
+def gram_into(first, u, y, b, n, order, natural, edges, target):
+    """Pulse ``b``'s Gram matrix from its first block row ``first (n_blocks, c, c)``: blocks
+    (i, j) from T(0, j - i) and the edge corrections in the natural order (scratch
+    ``natural``, ``edges``), then gathered row by row, ``target[r, :] = G[order[r], order]``."""
+    n_blocks, c = first.shape[0], first.shape[1]
+    size = n_blocks * c
+    tail, head = edges[0], edges[1]  # tail[i c + a] = w[a, N + i - 1], head[i c + a] = w[a, i - 1]
+    for a in range(c):
+        x = _channel(u, y, b, a)
         for i in range(1, n_blocks):
-            for a in range(c):
-                tail[i * c + a] = w[b, a, n + i - 1]
-                head[i * c + a] = w[b, a, i - 1]
-        for d in range(n_blocks):
-            for a in range(c):
-                for e in range(c):
-                    natural[a, d * c + e] = first[b, d, a, e]
-        for row in range(c, size):
-            t_row, h_row = tail[row], head[row]
-            previous = natural[row - c]
-            current = natural[row]
-            for col in range((row // c) * c, size):
-                current[col] = previous[col - c] + t_row * tail[col] - h_row * head[col]
-        for i in range(size):
-            for j in range((i // c) * c, size):
-                natural[j, i] = natural[i, j]
-        for r in range(size):
-            source = natural[order[r]]
-            target = out[b, r]
-            for k in range(size):
-                target[k] = source[order[k]]
+            tail[i * c + a] = x[n + i - 1]
+            head[i * c + a] = x[i - 1]
+    for d in range(n_blocks):
+        for a in range(c):
+            for e in range(c):
+                natural[a, d * c + e] = first[d, a, e]
+    for row in range(c, size):
+        t_row, h_row = tail[row], head[row]
+        previous = natural[row - c]
+        current = natural[row]
+        for col in range((row // c) * c, size):
+            current[col] = previous[col - c] + t_row * tail[col] - h_row * head[col]
+    for i in range(size):
+        for j in range((i // c) * c, size):
+            natural[j, i] = natural[i, j]
+    for r in range(size):
+        source = natural[order[r]]
+        row = target[r]
+        for k in range(size):
+            row[k] = source[order[k]]
 
 
 def upper_cholesky(gram: np.ndarray, n_required: int | None = None, overwrite: bool = False):

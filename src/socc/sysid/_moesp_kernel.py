@@ -14,16 +14,24 @@ import numpy as np
 from numba import njit
 
 from ._dense import dominant_subspace, solve_small, symmetric_eigenvalues
+from ._gram import gram_into
 
 
 @njit(cache=True)
-def moesp_observability(permuted, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf, gamma, A, C, sv, valid):
-    """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
-    from the Gram matrices ``permuted (b, size, size)`` in SLICOT's order ``[Uf Up Yp Yf]``."""
-    batch, size = permuted.shape[0], permuted.shape[1]
+def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+                        gamma, A, C, sv, valid):
+    """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``.
+
+    The Gram matrix of each pulse is built in SLICOT's order ``[Uf Up Yp Yf]`` (``order``)
+    from its first block row ``first`` and the signals ``u``, ``y`` (:mod:`._gram`), in cache.
+    """
+    batch, size = first.shape[0], first.shape[1] * first.shape[2]
     ms, ls = m * s, l * s
     n_factor = 2 * ms + ls
     work = np.empty((size, size))
+    natural = np.empty((size, size))
+    edges = np.zeros((2, size))
+    diagonal = np.empty(size)
     p = np.empty((ls, ls))
     lower = np.array([ord("L")], np.int8)
     right = np.array([ord("R")], np.int8)
@@ -37,24 +45,24 @@ def moesp_observability(permuted, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf, gamm
     n_past = np.array([ms + ls], np.int32)
     info = np.zeros(1, np.int32)
     for b in range(batch):
-        g = permuted[b]
+        gram_into(first[b], u, y, b, n_columns, order, natural, edges, work)
         ok = True
         for i in range(size):
-            if not (g[i, i] > 0.0 and np.isfinite(g[i, i])):
+            diagonal[i] = work[i, i]
+            if not (diagonal[i] > 0.0 and np.isfinite(diagonal[i])):
                 ok = False
         if not ok:
             continue
-        work[:, :] = g
         # a relative jitter far below the data's precision keeps the factorisation defined
         for i in range(size):
-            work[i, i] += 1e-13 * g[i, i]
+            work[i, i] += 1e-13 * diagonal[i]
         dpotrf(lower.ctypes, n_rows.ctypes, work.ctypes, lda.ctypes, info.ctypes)
         if info[0] != 0:
             continue
         # the input pivots measure the excitation: below 1e-6 of the column scale the data
         # do not determine the row space (no RF, constant signals)
         for i in range(2 * ms):
-            if not work[i, i] > 1e-6 * np.sqrt(g[i, i]):
+            if not work[i, i] > 1e-6 * np.sqrt(diagonal[i]):
                 ok = False
         if not ok:
             continue
@@ -70,7 +78,7 @@ def moesp_observability(permuted, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf, gamm
         eig = symmetric_eigenvalues(p, dsterf)
         scale = 0.0
         for i in range(n_factor, size):
-            scale += g[i, i]
+            scale += diagonal[i]
         if not (eig[0] > 1e-20 * scale and np.isfinite(eig[0])):
             continue  # outputs that carry no response
         for i in range(ls):

@@ -20,8 +20,36 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-__all__ = ["Calibration", "calibrate", "rf_windows"]
+__all__ = ["Calibration", "calibrate", "rf_windows", "reference_plane_mismatch"]
+
+
+def reference_plane_mismatch(probe, forward, reflected, step=7):
+    """RMS of ``V - (F + R)`` relative to the RMS probe, per waveform (every ``step``-th sample:
+    one in seven is plenty to see a 2 % mismatch); NaN samples are skipped."""
+    n = probe.shape[-1]
+    shape = probe.shape[:-1]
+    flat = lambda x: np.ascontiguousarray(x.reshape(-1, n))
+    return _mismatch(flat(probe), flat(forward), flat(reflected), int(step)).reshape(shape)
+
+
+@njit(cache=True)
+def _mismatch(probe, forward, reflected, step):
+    out = np.empty(probe.shape[0])
+    for b in range(probe.shape[0]):
+        error = 0.0
+        power = 0.0
+        for k in range(0, probe.shape[1], step):
+            v = probe[b, k]
+            d = v - forward[b, k] - reflected[b, k]
+            e2 = d.real * d.real + d.imag * d.imag
+            p2 = v.real * v.real + v.imag * v.imag
+            if np.isfinite(e2) and np.isfinite(p2):
+                error += e2
+                power += p2
+        out[b] = np.sqrt(error / power) if power > 0 else np.nan
+    return out
 
 
 @dataclass(frozen=True)

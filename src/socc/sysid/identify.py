@@ -35,7 +35,7 @@ import numpy as np
 
 from ..errors import IdentificationError
 from ..pulses import PulseBatch
-from .calibration import calibrate, rf_windows
+from .calibration import calibrate, reference_plane_mismatch, rf_windows
 from .physics import inverse_traces, physics_fit
 from .pulse_status import STATUS_OK, pulse_status, scan_pulses
 
@@ -141,12 +141,7 @@ def _prepare_forward(batch, calibration):
     if calibration is False or batch.reflected is None:
         return forward, None
     if calibration == "auto":
-        sub = slice(None, None, 7)  # a sample in seven is plenty to see a 2 % mismatch
-        with np.errstate(all="ignore"):
-            mismatch = np.sqrt(np.nanmean(np.abs(batch.probe[..., sub] - batch.forward[..., sub]
-                                                 - batch.reflected[..., sub]) ** 2, -1)
-                               / np.nanmean(np.abs(batch.probe[..., sub]) ** 2, -1))
-        needed = mismatch > 0.02
+        needed = reference_plane_mismatch(batch.probe, batch.forward, batch.reflected) > 0.02
     else:
         needed = np.ones(batch.shape[:2], bool)
     if not needed.any():

@@ -20,7 +20,60 @@ __all__ = ["pulse_status", "scan_pulses", "STATUS_OK", "STATUS_NO_RF", "STATUS_I
 STATUS_OK, STATUS_NO_RF, STATUS_INVALID = "ok", "no-rf", "invalid"
 
 
+@njit(cache=True, fastmath=True)
+def _extremes(probe, power_f, n):
+    """max |V|^2, max |F|^2, extremes of Re V and Im V, max |d|F|^2| (finite data only)."""
+    pv = 0.0
+    pf = 0.0
+    hi_re = -np.inf
+    lo_re = np.inf
+    hi_im = -np.inf
+    lo_im = np.inf
+    rise = 0.0
+    for k in range(n):
+        v = probe[k]
+        pv = max(pv, v.real * v.real + v.imag * v.imag)
+        pf = max(pf, power_f[k])
+        hi_re = max(hi_re, v.real)
+        lo_re = min(lo_re, v.real)
+        hi_im = max(hi_im, v.imag)
+        lo_im = min(lo_im, v.imag)
+    for k in range(1, n):
+        rise = max(rise, abs(power_f[k] - power_f[k - 1]))
+    return pv, pf, hi_re, lo_re, hi_im, lo_im, rise
+
+
 @njit(cache=True)
+def _longest_run(x, value, clip_run):
+    """Does ``value`` occur ``clip_run`` times in a row in ``x``? (only called when it occurs
+    that often at all, which noisy data almost never do)."""
+    run = 0
+    for k in range(x.shape[0]):
+        run = run + 1 if x[k] == value else 0
+        if run >= clip_run:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _clipped(probe, hi_re, lo_re, hi_im, lo_im, clip_run):
+    n = probe.shape[0]
+    c0 = c1 = c2 = c3 = 0
+    for k in range(n):
+        v = probe[k]
+        c0 += v.real == hi_re
+        c1 += v.real == lo_re
+        c2 += v.imag == hi_im
+        c3 += v.imag == lo_im
+    # a zero extreme is not a saturation
+    for count, value, part in ((c0, hi_re, 0), (c1, lo_re, 0), (c2, hi_im, 1), (c3, lo_im, 1)):
+        if count >= clip_run and value != 0.0:
+            if _longest_run(probe.real if part == 0 else probe.imag, value, clip_run):
+                return True
+    return False
+
+
+@njit(cache=True, fastmath={"reassoc", "contract"})
 def _scan(probe, forward, clip_run):
     batch, n = probe.shape
     finite = np.ones(batch, np.bool_)
@@ -29,61 +82,38 @@ def _scan(probe, forward, clip_run):
     peak_f = np.zeros(batch)
     start = np.zeros(batch, np.int64)
     stop = np.full(batch, n, np.int64)
+    power_f = np.empty(n)
     for b in range(batch):
-        hi_re = -np.inf
-        lo_re = np.inf
-        hi_im = -np.inf
-        lo_im = np.inf
-        pv = 0.0
-        pf = 0.0
-        rise = 0.0
-        prev = 0.0
+        v_row = probe[b]
+        f_row = forward[b]
         check = 0.0
         for k in range(n):
-            v = probe[b, k]
-            f = forward[b, k]
+            v = v_row[k]
+            f = f_row[k]
             check += v.real + v.imag + f.real + f.imag
-            a = v.real * v.real + v.imag * v.imag
-            pv = max(pv, a)
-            af = f.real * f.real + f.imag * f.imag
-            pf = max(pf, af)
-            hi_re = max(hi_re, v.real)
-            lo_re = min(lo_re, v.real)
-            hi_im = max(hi_im, v.imag)
-            lo_im = min(lo_im, v.imag)
-            if k > 0:
-                rise = max(rise, abs(af - prev))
-            prev = af
+            power_f[k] = f.real * f.real + f.imag * f.imag
         if not (check - check == 0.0):  # a NaN or Inf somewhere (the sum carries it)
             finite[b] = False
             continue
+        pv, pf, hi_re, lo_re, hi_im, lo_im, rise = _extremes(v_row, power_f, n)
         peak_v[b] = pv
         peak_f[b] = pf
+        # runs at the extremes (ADC saturation)
+        clipped[b] = _clipped(v_row, hi_re, lo_re, hi_im, lo_im, clip_run)
         # RF window: the first strong rise and the last strong fall of |F| (a fill/flattop
-        # step is a fall too, but not the last one); runs at the extremes (ADC saturation;
-        # a zero extreme is not a saturation)
+        # step is a fall too, but not the last one)
         big = 0.3 * np.sqrt(rise)
-        prev = abs(forward[b, 0])
         first = -1
+        for k in range(1, n):
+            if np.sqrt(power_f[k]) - np.sqrt(power_f[k - 1]) > big:
+                first = k
+                break
         last = -1
-        r0 = r1 = r2 = r3 = 0
-        for k in range(n):
-            v = probe[b, k]
-            r0 = r0 + 1 if (v.real == hi_re and hi_re != 0.0) else 0
-            r1 = r1 + 1 if (v.real == lo_re and lo_re != 0.0) else 0
-            r2 = r2 + 1 if (v.imag == hi_im and hi_im != 0.0) else 0
-            r3 = r3 + 1 if (v.imag == lo_im and lo_im != 0.0) else 0
-            if r0 >= clip_run or r1 >= clip_run or r2 >= clip_run or r3 >= clip_run:
-                clipped[b] = True
-            if k > 0:
-                af = abs(forward[b, k])
-                if first < 0 and af - prev > big:
-                    first = k
-                if prev - af > big:
-                    last = k
-                prev = af
-        f0 = forward[b, 0]
-        start[b] = 0 if (first < 0 or f0.real * f0.real + f0.imag * f0.imag > 0.09 * peak_f[b]) else first
+        for k in range(n - 1, 0, -1):
+            if np.sqrt(power_f[k - 1]) - np.sqrt(power_f[k]) > big:
+                last = k
+                break
+        start[b] = 0 if (first < 0 or power_f[0] > 0.09 * pf) else first
         stop[b] = last if last > start[b] else n
     return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import IdentificationError
-from ._gram import hankel_gram, upper_cholesky
+from ._gram import finite_pulses, first_block_row, hankel_gram, upper_cholesky
 from ._lapack import LAPACK
 from ._moesp_kernel import moesp_observability
 from .model import StateSpaceModel
@@ -66,8 +66,8 @@ def _prepare(u, y, order, block_rows):
             f"{n_samples} samples are too few for {block_rows} block rows with {m} inputs and {l} outputs "
             f"(need at least {needed})")
     batch_shape = u.shape[:-2]
-    u = np.asarray(u.reshape((-1, m, n_samples)), dtype=float)
-    y = np.asarray(y.reshape((-1, l, n_samples)), dtype=float)
+    u = np.ascontiguousarray(u.reshape((-1, m, n_samples)), dtype=float)
+    y = np.ascontiguousarray(y.reshape((-1, l, n_samples)), dtype=float)
     return u, y, batch_shape
 
 
@@ -183,28 +183,26 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
     return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
 
 
-def _moesp_observability(w, layout, s, m, l, n, natural_gram):
+def _moesp_observability(u, y, layout, s, m, l, n, natural_gram):
     """Compiled MOESP to gamma, A, C and the singular values (:mod:`._moesp_kernel`)."""
-    batch, ls = w.shape[0], l * s
-    if natural_gram:  # B, D and the covariances read the natural order
-        gram = hankel_gram(w, 2 * s)
-        permuted = gram[:, layout.permuted[:, None], layout.permuted[None, :]]
-    else:
-        gram, permuted = None, hankel_gram(w, 2 * s, layout.permuted)
+    batch, ls = u.shape[0], l * s
+    first = first_block_row(u, y, 2 * s)
+    columns = u.shape[-1] - 2 * s + 1
     gamma = np.full((batch, ls, n), np.nan)
     A = np.full((batch, n, n), np.nan)
     C = np.full((batch, l, n), np.nan)
     singular_values = np.full((batch, ls), np.nan)
     valid = np.zeros(batch, bool)
-    moesp_observability(permuted, m, l, s, n, LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
+    moesp_observability(first, u, y, columns, layout.permuted.astype(np.int64), m, l, s, n, LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
                         gamma, A, C, singular_values, valid)
+    gram = hankel_gram(u, y, 2 * s, first=first) if natural_gram else None  # B, D, covariances read the natural order
     return gamma, A, C, singular_values, valid, gram
 
 
-def _n4sid_observability(w, layout, s, m, l, n):
+def _n4sid_observability(u, y, layout, s, m, l, n):
     """N4SID: the oblique projection's SVD through the Gram matrix (numpy, batched)."""
     ls, ms = l * s, m * s
-    gram = hankel_gram(w, 2 * s)
+    gram = hankel_gram(u, y, 2 * s)
     permuted = gram[:, layout.permuted[:, None], layout.permuted[None, :]]
     output_scale = np.sqrt(np.abs(np.einsum("bii->b", _sub(gram, layout.yf, layout.yf))))
     _, valid = upper_cholesky(permuted, 2 * ms, overwrite=True)
@@ -223,21 +221,21 @@ def _n4sid_observability(w, layout, s, m, l, n):
 def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices):
     batch, m, n_samples = u.shape
     l, s, n = y.shape[1], int(block_rows), int(order)
-    w = np.concatenate([u, y], axis=1)
-    finite = np.all(np.isfinite(w), axis=(1, 2))
-    w[~finite] = 0.0
+    finite = finite_pulses(u, y)
+    if not finite.all():  # zeros in place of non-finite pulses: no NaN reaches LAPACK (masked below)
+        u, y = np.where(finite[:, None, None], u, 0.0), np.where(finite[:, None, None], y, 0.0)
     layout = _Layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
     ls = l * s
     if method == "moesp":
-        gamma, A, C, singular_values, valid, gram = _moesp_observability(w, layout, s, m, l, n, input_matrices)
+        gamma, A, C, singular_values, valid, gram = _moesp_observability(u, y, layout, s, m, l, n, input_matrices)
         valid &= finite
         # invalid entries get a harmless finite basis for the batched steps below (and NaN at the end)
         gamma[~valid] = np.eye(l * s, n)
         A[~valid] = 0.0
         C[~valid] = gamma[~valid][:, :l]
     else:
-        gamma, A, C, singular_values, valid, gram = _n4sid_observability(w, layout, s, m, l, n)
+        gamma, A, C, singular_values, valid, gram = _n4sid_observability(u, y, layout, s, m, l, n)
         valid &= finite
     nan = lambda *shape: np.full((batch,) + shape, np.nan)
     if input_matrices:
