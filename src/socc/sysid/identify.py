@@ -36,7 +36,7 @@ import numpy as np
 from ..errors import IdentificationError
 from ..pulses import PulseBatch
 from .calibration import calibrate, reference_plane_mismatch, rf_windows
-from .physics import inverse_traces, physics_fit
+from .physics import inverse_summary, physics_fit
 from .pulse_status import STATUS_OK, pulse_status, scan_pulses
 
 __all__ = ["identify", "Identification", "METHODS", "nrmse_fit"]
@@ -126,11 +126,6 @@ def _fits(probe, simulation, prediction, mask):
             nrmse_fit(_iq(probe), _iq(np.nan_to_num(simulation)), mask[..., None, :]))
 
 
-def _weighted_mean(values, weight):
-    with np.errstate(all="ignore"):
-        return np.sum(np.nan_to_num(values) * weight, -1) / np.sum(weight, -1)
-
-
 def _pair(w12, dw):
     return np.stack([-w12 + 1j * np.abs(dw), -w12 - 1j * np.abs(dw)], axis=-1)
 
@@ -204,9 +199,6 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
         forward = np.where(ok[..., None], forward, 0)
     ts = batch.sample_time
     start, stop = scan[4], scan[5]
-    index = np.arange(batch.n_samples)
-    on = (index >= start[..., None]) & (index < stop[..., None])
-    record = np.arange(batch.n_samples) >= start[..., None]
     extra = {}
     if cal is not None:
         extra["calibration"] = cal
@@ -217,22 +209,16 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
             w12, dw, gain = _greybox(probe, forward, ts, w12, dw, gain, ok, start, decimation)
         if method == "inverse":
             g = gain if drive_gain is None else np.broadcast_to(np.asarray(drive_gain, complex), status.shape)
-            trace_w12, trace_dw = inverse_traces(probe, forward, ts, g, window=window)
-            # pulse-level values: |V|^2-weighted means over the RF pulse (the noise of the
-            # trace scales as 1/|V|, so this is the minimum-variance average)
-            weight = np.where(on & np.isfinite(trace_w12), np.abs(probe) ** 2, 0.0)
-            w12 = _weighted_mean(trace_w12, weight)
-            dw = _weighted_mean(trace_dw, weight)
-            rank = np.cumsum(on, axis=-1)
-            late = on & (rank > 0.75 * on.sum(-1, keepdims=True))
-            extra["half_bandwidth_late"] = _weighted_mean(trace_w12, np.where(late, weight, 0.0))
-            extra["detuning_late"] = _weighted_mean(trace_dw, np.where(late, weight, 0.0))
+            (w12, dw, w12_late, dw_late), traces = inverse_summary(probe, forward, ts, g, start, stop,
+                                                                    window=window, keep_traces=keep_traces)
+            extra["half_bandwidth_late"], extra["detuning_late"] = w12_late, dw_late
             if keep_traces:
-                extra["half_bandwidth_trace"], extra["detuning_trace"] = trace_w12, trace_dw
+                extra["half_bandwidth_trace"], extra["detuning_trace"] = traces
             gain = g
         lam = -w12 + 1j * dw
         if fits:
             simulation, prediction = _complex_model_outputs(probe, forward, lam, gain, ts)
+            record = np.arange(batch.n_samples) >= start[..., None]
             fit_prediction, fit_simulation = _fits(probe, simulation, prediction, record)
         else:
             fit_prediction = np.full(status.shape + (2,), np.nan)

@@ -210,7 +210,7 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
     }
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"})
 def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride):
     """Fill ``w12[k]``, ``dw[k]`` (rad/s) of one waveform from the inverse cavity equation
     where the windowed field exceeds ``threshold`` of its peak, on samples ``k % stride == 0``;
@@ -218,6 +218,7 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
     n = probe.shape[0]
     half = window // 2
     inv_w = 1.0 / window
+    inv_ts = 1.0 / sample_time
     scale = 1.0 / (window * sample_time)
     sv = 0j
     for j in range(window):
@@ -235,28 +236,110 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
     sf = 0j
     for j in range(window):
         sf += forward[j]
+    # running sums as reals: compiled complex products carry NaN/Inf special cases that cost
+    # more than the arithmetic
+    sv_re, sv_im, sf_re, sf_im = sv.real, sv.imag, sf.real, sf.imag
+    g_re, g_im = g.real * inv_w, g.imag * inv_w
+    phase = half % stride  # k % stride without a division per sample
     for k in range(half, n - half):
-        vbar = sv * inv_w
-        vbar2 = vbar.real * vbar.real + vbar.imag * vbar.imag
-        if k % stride == 0 and vbar2 > limit2 and k + half < n and peak2 > 0:
-            # (D - g Fbar) / Vbar without a complex division
-            x = ((probe[k + half] - probe[k - half]) * scale - g * sf * inv_w) * vbar.conjugate() * (
-                sample_time / vbar2)
-            if x.real * x.real + x.imag * x.imag < 1e-4:  # log(1 + x) to 1e-9 without a complex log
-                lam = (x - x * x * 0.5 + x * x * x / 3.0 - x * x * x * x * 0.25) / sample_time
+        vb_re, vb_im = sv_re * inv_w, sv_im * inv_w
+        vbar2 = vb_re * vb_re + vb_im * vb_im
+        on_grid = phase == 0
+        phase = phase + 1 if phase + 1 < stride else 0
+        inside = k + half < n
+        if inside:
+            new_v, old_v = probe[k + half], probe[k - half]
+            dv_re, dv_im = new_v.real - old_v.real, new_v.imag - old_v.imag
+        else:
+            dv_re = dv_im = 0.0
+        if on_grid and vbar2 > limit2 and inside and peak2 > 0:
+            # x = (D - g Fbar) / Vbar * Ts
+            n_re = dv_re * scale - (g_re * sf_re - g_im * sf_im)
+            n_im = dv_im * scale - (g_re * sf_im + g_im * sf_re)
+            r = sample_time / vbar2
+            a = (n_re * vb_re + n_im * vb_im) * r
+            b = (n_im * vb_re - n_re * vb_im) * r
+            if a * a + b * b < 1e-4:  # log(1 + x) to 1e-9 by its series, no complex log
+                a2, b2 = a * a - b * b, 2.0 * a * b      # x^2
+                a3, b3 = a2 * a - b2 * b, a2 * b + b2 * a  # x^3
+                a4, b4 = a2 * a2 - b2 * b2, 2.0 * a2 * b2  # x^4
+                lam_re = a - 0.5 * a2 + a3 * (1.0 / 3.0) - 0.25 * a4
+                lam_im = b - 0.5 * b2 + b3 * (1.0 / 3.0) - 0.25 * b4
             else:
-                lam = np.log(1.0 + x) / sample_time
-            w12[k] = -lam.real
-            dw[k] = lam.imag
-        if k + half < n:
-            sv += probe[k + half] - probe[k - half]
-            sf += forward[k + half] - forward[k - half]
+                lam = np.log(complex(1.0 + a, b))
+                lam_re, lam_im = lam.real, lam.imag
+            w12[k] = -lam_re * inv_ts
+            dw[k] = lam_im * inv_ts
+        if inside:
+            sv_re += dv_re
+            sv_im += dv_im
+            new_f, old_f = forward[k + half], forward[k - half]
+            sf_re += new_f.real - old_f.real
+            sf_im += new_f.imag - old_f.imag
 
 
 @njit(cache=True)
 def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw):
     for b in range(probe.shape[0]):
         trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1)
+
+
+@njit(cache=True)
+def _inverse_summary_kernel(probe, forward, sample_time, window, threshold, gain, start, stop, w12, dw, out):
+    """Traces into ``w12``/``dw`` (one row per waveform, or one scratch row), and the
+    ``|V|^2``-weighted means over ``[start, stop)`` and over its last quarter into ``out``."""
+    keep = w12.shape[0] == probe.shape[0]
+    for b in range(probe.shape[0]):
+        row = b if keep else 0
+        w12[row, :] = np.nan
+        dw[row, :] = np.nan
+        trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[row], dw[row], 1)
+        s_w = s_x = s_y = l_w = l_x = l_y = 0.0
+        begin, end = start[b], stop[b]
+        for k in range(begin, end):
+            x = w12[row, k]
+            if np.isfinite(x):
+                v = probe[b, k]
+                weight = v.real * v.real + v.imag * v.imag
+                s_w += weight
+                s_x += weight * x
+                s_y += weight * dw[row, k]
+                if k + 1 - begin > 0.75 * (end - begin):
+                    l_w += weight
+                    l_x += weight * x
+                    l_y += weight * dw[row, k]
+        out[b, 0] = s_x / s_w if s_w > 0 else np.nan
+        out[b, 1] = s_y / s_w if s_w > 0 else np.nan
+        out[b, 2] = l_x / l_w if l_w > 0 else np.nan
+        out[b, 3] = l_y / l_w if l_w > 0 else np.nan
+
+
+def inverse_summary(probe, forward, sample_time, drive_gain, start, stop, *, window=None, threshold=0.05,
+                    keep_traces=False):
+    """Pulse-level values of the inverse traces: ``|V|^2``-weighted means of ``w12(t)``, ``dw(t)``
+    over the RF pulse ``[start, stop)`` and over its last quarter (the noise of the trace
+    scales as ``1/|V|``, so this is the minimum-variance average), in one compiled pass.
+
+    Returns ``(w12, dw, w12_late, dw_late)`` shaped ``probe.shape[:-1]`` and, with
+    ``keep_traces``, the traces (else None).
+    """
+    probe = np.asarray(probe)
+    shape, n = probe.shape[:-1], probe.shape[-1]
+    window = default_window(1.0 / sample_time) if window is None else int(window)
+    dtype = np.complex64 if probe.dtype == np.complex64 and np.asarray(forward).dtype == np.complex64 else np.complex128
+    p = np.ascontiguousarray(probe.reshape(-1, n), dtype=dtype)
+    f = np.ascontiguousarray(np.asarray(forward).reshape(-1, n), dtype=dtype)
+    gain = np.ascontiguousarray(np.broadcast_to(np.asarray(drive_gain, np.complex128), shape).reshape(-1))
+    flat_int = lambda x: np.ascontiguousarray(np.broadcast_to(x, shape).reshape(-1), dtype=np.int64)
+    rows = p.shape[0] if keep_traces else 1
+    w12 = np.empty((rows, n))
+    dw = np.empty((rows, n))
+    out = np.empty((p.shape[0], 4))
+    _inverse_summary_kernel(p, f, float(sample_time), window, float(threshold), gain, flat_int(start),
+                            np.minimum(flat_int(stop), n), w12, dw, out)
+    values = tuple(out[:, i].reshape(shape) for i in range(4))
+    traces = (w12.reshape(probe.shape), dw.reshape(probe.shape)) if keep_traces else None
+    return values, traces
 
 
 def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, threshold=0.05):

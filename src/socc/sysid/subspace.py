@@ -226,7 +226,6 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
         u, y = np.where(finite[:, None, None], u, 0.0), np.where(finite[:, None, None], y, 0.0)
     layout = _Layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
-    ls = l * s
     if method == "moesp":
         gamma, A, C, singular_values, valid, gram = _moesp_observability(u, y, layout, s, m, l, n, input_matrices)
         valid &= finite
