@@ -99,51 +99,65 @@ def _fit_kernel(probe, forward, sample_time, window, threshold, stride):
         for j in range(window):
             sv += probe[b, j]
             sf += forward[b, j]
-        xx[:] = 0.0
-        xy[:] = 0.0
+        # reals throughout: compiled complex products carry NaN/Inf special cases
+        sv_re, sv_im, sf_re, sf_im = sv.real, sv.imag, sf.real, sf.imag
+        s00 = s01 = s02 = s11 = s12 = s22 = 0.0  # normal equations in registers
+        t0 = t1 = t2 = 0.0
         s_imd = 0.0
-        s_vf = 0j
+        s_vf_re = 0.0
+        s_vf_im = 0.0
         s_vv = 0.0
         s_yy = 0.0
         used = 0
         countdown = 0
         for k in range(half, n_samples - half):
             countdown -= 1
+            inside = k + half < n_samples
             if countdown < 0:
                 countdown = stride - 1
-                vbar = sv * inv_w
-                a = vbar.real * vbar.real + vbar.imag * vbar.imag
-                if a > limit:
-                    fbar = sf * inv_w
-                    d = (probe[b, k + half] - probe[b, k - half]) * scale
-                    cvf = vbar.conjugate() * fbar
-                    cvd = vbar.conjugate() * d
+                v_re, v_im = sv_re * inv_w, sv_im * inv_w
+                a = v_re * v_re + v_im * v_im
+                if a > limit and inside:
+                    f_re, f_im = sf_re * inv_w, sf_im * inv_w
+                    new_v, old_v = probe[b, k + half], probe[b, k - half]
+                    d_re = (new_v.real - old_v.real) * scale
+                    d_im = (new_v.imag - old_v.imag) * scale
+                    cvf_re = v_re * f_re + v_im * f_im   # conj(V) F
+                    cvf_im = v_re * f_im - v_im * f_re
+                    cvd_re = v_re * d_re + v_im * d_im   # conj(V) D
+                    cvd_im = v_re * d_im - v_im * d_re
                     x0 = -a
-                    x1 = cvf.real
-                    x2 = -cvf.imag
-                    y = cvd.real
-                    xx[0, 0] += x0 * x0
-                    xx[0, 1] += x0 * x1
-                    xx[0, 2] += x0 * x2
-                    xx[1, 1] += x1 * x1
-                    xx[1, 2] += x1 * x2
-                    xx[2, 2] += x2 * x2
-                    xy[0] += x0 * y
-                    xy[1] += x1 * y
-                    xy[2] += x2 * y
+                    x1 = cvf_re
+                    x2 = -cvf_im
+                    y = cvd_re
+                    s00 += x0 * x0
+                    s01 += x0 * x1
+                    s02 += x0 * x2
+                    s11 += x1 * x1
+                    s12 += x1 * x2
+                    s22 += x2 * x2
+                    t0 += x0 * y
+                    t1 += x1 * y
+                    t2 += x2 * y
                     s_yy += y * y
-                    s_imd += cvd.imag
-                    s_vf += cvf
+                    s_imd += cvd_im
+                    s_vf_re += cvf_re
+                    s_vf_im += cvf_im
                     s_vv += a
                     used += 1
-            if k + half < n_samples:
-                sv += probe[b, k + half] - probe[b, k - half]
-                sf += forward[b, k + half] - forward[b, k - half]
+            if inside:
+                new_v, old_v = probe[b, k + half], probe[b, k - half]
+                new_f, old_f = forward[b, k + half], forward[b, k - half]
+                sv_re += new_v.real - old_v.real
+                sv_im += new_v.imag - old_v.imag
+                sf_re += new_f.real - old_f.real
+                sf_im += new_f.imag - old_f.imag
         if used < 8:
             continue
-        xx[1, 0] = xx[0, 1]
-        xx[2, 0] = xx[0, 2]
-        xx[2, 1] = xx[1, 2]
+        xx[0, 0], xx[0, 1], xx[0, 2] = s00, s01, s02
+        xx[1, 0], xx[1, 1], xx[1, 2] = s01, s11, s12
+        xx[2, 0], xx[2, 1], xx[2, 2] = s02, s12, s22
+        xy[0], xy[1], xy[2] = t0, t1, t2
         sol = _solve3(xx, xy)
         if not np.isfinite(sol[0]):
             continue
@@ -155,7 +169,7 @@ def _fit_kernel(probe, forward, sample_time, window, threshold, stride):
         out[b, 0] = sol[0]
         out[b, 1] = sol[1]
         out[b, 2] = sol[2]
-        out[b, 3] = (s_imd - (g * s_vf).imag) / s_vv
+        out[b, 3] = (s_imd - (g * complex(s_vf_re, s_vf_im)).imag) / s_vv
         out[b, 4] = used
         out[b, 5] = math.sqrt(max(resid, 0.0) / used)
     return out
