@@ -149,3 +149,21 @@ def test_real_processed_pulse_matches_the_reference_traces(shared_data):
     # opposite sign convention (LLRFLibsPy: dw = w_RF - w_cavity)
     assert np.nanmedian(np.abs(trace_w12[0, span] / data["wh_pul"][span] - 1)) < 0.03
     assert np.nanmedian(np.abs(trace_dw[0, span] + data["dw_pul"][span])) < 2 * np.pi * 15
+
+
+def test_inverse_pulse_values_are_the_power_weighted_means_of_its_traces(lorentz_batch):
+    from socc.sysid.pulse_status import scan_pulses
+
+    batch = lorentz_batch[0].select(slice(0, 2))
+    result = identify(batch, "inverse", keep_traces=True)
+    trace = result.extra["half_bandwidth_trace"]
+    start, stop = scan_pulses(batch.probe, batch.forward)[4:6]
+    k = np.arange(batch.n_samples)
+    on = (k >= start[..., None]) & (k < stop[..., None]) & np.isfinite(trace)
+    weight = np.where(on, np.abs(batch.probe) ** 2, 0.0)
+    expected = np.sum(np.nan_to_num(trace) * weight, -1) / weight.sum(-1)
+    assert_allclose(result.half_bandwidth, expected, rtol=1e-9)
+    late = on & ((k + 1 - start[..., None]) > 0.75 * (stop - start)[..., None])
+    weight_late = np.where(late, weight, 0.0)
+    expected_late = np.sum(np.nan_to_num(trace) * weight_late, -1) / weight_late.sum(-1)
+    assert_allclose(result.extra["half_bandwidth_late"], expected_late, rtol=1e-9)

@@ -19,8 +19,10 @@ from ._gram import gram_into
 
 @njit(cache=True)
 def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
-                        gamma, A, C, sv, valid):
-    """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``.
+                        gamma, A, C, sv, valid, all_values):
+    """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
+    (pre-filled NaN / False). Without ``all_values`` only the ``n`` leading singular values
+    are computed (the Ritz values of the subspace iteration), the rest stay NaN.
 
     The Gram matrix of each pulse is built in SLICOT's order ``[Uf Up Yp Yf]`` (``order``)
     from its first block row ``first`` and the signals ``u``, ``y`` (:mod:`._gram`), in cache.
@@ -75,15 +77,27 @@ def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm
         for i in range(ls):
             for j in range(i):
                 p[i, j] = p[j, i]
-        eig = symmetric_eigenvalues(p, dsterf)
         scale = 0.0
         for i in range(n_factor, size):
             scale += diagonal[i]
-        if not (eig[0] > 1e-20 * scale and np.isfinite(eig[0])):
+        if all_values:
+            eig = symmetric_eigenvalues(p, dsterf)
+            largest = eig[0]
+        else:  # the trace bounds the largest eigenvalue within a factor ls
+            largest = 0.0
+            for i in range(ls):
+                largest += p[i, i]
+        if not (largest > 1e-20 * scale and np.isfinite(largest)):
             continue  # outputs that carry no response
-        for i in range(ls):
-            sv[b, i] = np.sqrt(max(eig[i], 0.0))
-        q, _, _ = dominant_subspace(p, n, eig[0])
+        q, leading, _ = dominant_subspace(p, n, largest)
+        if all_values:
+            for i in range(ls):
+                sv[b, i] = np.sqrt(max(eig[i], 0.0))
+        else:
+            if not leading[0] > 1e-20 * scale:
+                continue
+            for i in range(n):
+                sv[b, i] = np.sqrt(max(leading[i], 0.0))
         up = q[:ls - l]
         down = q[l:]
         a = solve_small(up.T @ up, up.T @ down)

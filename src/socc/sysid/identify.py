@@ -263,7 +263,8 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits
         raise IdentificationError(
             f"after decimation by {q} only {v.shape[-1]} samples remain; {block_rows} block rows need {needed}")
     u, y = _iq(f), _iq(v)
-    model = moesp(u, y, order=order, block_rows=block_rows, sample_time=q * ts, input_matrices=fits)
+    model = moesp(u, y, order=order, block_rows=block_rows, sample_time=q * ts, input_matrices=fits,
+                  all_singular_values=fits)
     eig = model.eigenvalues()
     # lambda_1 has the larger imaginary part
     order_idx = np.argsort(-eig.imag, axis=-1)

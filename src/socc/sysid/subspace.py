@@ -164,14 +164,16 @@ def _input_and_noise(gram, layout, gamma, A, C, m, l, n_columns, covariances):
 _CHUNK = 64  # pulses per internal step: temporaries stay small (page faults cost more than the work)
 
 
-def _identify(u, y, order, block_rows, sample_time, covariances, method, input_matrices=True):
+def _identify(u, y, order, block_rows, sample_time, covariances, method, input_matrices=True,
+              all_singular_values=True):
     u, y, batch_shape = _prepare(u, y, order, block_rows)
     if u.shape[0] > _CHUNK:
         parts = [_identify_batch(u[s:s + _CHUNK], y[s:s + _CHUNK], order, block_rows, covariances, method,
-                                 input_matrices) for s in range(0, u.shape[0], _CHUNK)]
+                                 input_matrices, all_singular_values) for s in range(0, u.shape[0], _CHUNK)]
         results = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     else:
-        results = _identify_batch(u, y, order, block_rows, covariances, method, input_matrices)
+        results = _identify_batch(u, y, order, block_rows, covariances, method, input_matrices,
+                                  all_singular_values)
     valid = results.pop("valid")
     finite = results.pop("finite")
     for key, value in results.items():
@@ -183,7 +185,7 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
     return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
 
 
-def _moesp_observability(u, y, layout, s, m, l, n, natural_gram):
+def _moesp_observability(u, y, layout, s, m, l, n, natural_gram, all_singular_values=True):
     """Compiled MOESP to gamma, A, C and the singular values (:mod:`._moesp_kernel`)."""
     batch, ls = u.shape[0], l * s
     first = first_block_row(u, y, 2 * s)
@@ -194,7 +196,7 @@ def _moesp_observability(u, y, layout, s, m, l, n, natural_gram):
     singular_values = np.full((batch, ls), np.nan)
     valid = np.zeros(batch, bool)
     moesp_observability(first, u, y, columns, layout.permuted.astype(np.int64), m, l, s, n, LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
-                        gamma, A, C, singular_values, valid)
+                        gamma, A, C, singular_values, valid, all_singular_values)
     gram = hankel_gram(u, y, 2 * s, first=first) if natural_gram else None  # B, D, covariances read the natural order
     return gamma, A, C, singular_values, valid, gram
 
@@ -218,7 +220,7 @@ def _n4sid_observability(u, y, layout, s, m, l, n):
     return gamma, A, C, singular_values, valid, gram
 
 
-def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices):
+def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices, all_singular_values=True):
     batch, m, n_samples = u.shape
     l, s, n = y.shape[1], int(block_rows), int(order)
     finite = finite_pulses(u, y)
@@ -227,7 +229,8 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
     layout = _Layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
     if method == "moesp":
-        gamma, A, C, singular_values, valid, gram = _moesp_observability(u, y, layout, s, m, l, n, input_matrices)
+        gamma, A, C, singular_values, valid, gram = _moesp_observability(u, y, layout, s, m, l, n, input_matrices,
+                                                                               all_singular_values)
         valid &= finite
         # invalid entries get a harmless finite basis for the batched steps below (and NaN at the end)
         gamma[~valid] = np.eye(l * s, n)
@@ -258,7 +261,8 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
     return results
 
 
-def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, covariances=True) -> StateSpaceModel:
+def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, covariances=True,
+          all_singular_values=True) -> StateSpaceModel:
     """PO-MOESP subspace identification, batched over leading axes.
 
     Parameters
@@ -278,6 +282,10 @@ def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, cova
         (all the eigenvalue residuals need) are computed, about twice as fast.
     covariances : bool
         Estimate Q, Ry, S and the Kalman gain K (default True; needs input_matrices).
+    all_singular_values : bool
+        All ``l * block_rows`` singular values (default True, for choosing the order); False
+        computes only the ``order`` leading ones (the rest NaN), which a per-pulse monitor of
+        the eigenvalues does not need (saves ~12 us per pulse).
 
     Returns
     -------
@@ -305,7 +313,8 @@ def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, cova
     >>> round(float(model.eigenvalues(continuous=False)[0].real), 6)
     0.9
     """
-    return _identify(u, y, order, block_rows, sample_time, covariances and input_matrices, "moesp", input_matrices)
+    return _identify(u, y, order, block_rows, sample_time, covariances and input_matrices, "moesp", input_matrices,
+                     all_singular_values)
 
 
 def n4sid(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, covariances=True) -> StateSpaceModel:

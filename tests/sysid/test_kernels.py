@@ -1,0 +1,78 @@
+"""The compiled small-matrix kernels behind moesp, against numpy/LAPACK and direct products."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from socc.sysid import moesp
+from socc.sysid._dense import dominant_subspace, solve_small, symmetric_eigenvalues
+from socc.sysid._gram import finite_pulses, hankel_gram
+from socc.sysid._lapack import LAPACK
+
+
+@pytest.mark.parametrize("m, l, n_blocks", [(2, 2, 20), (1, 2, 7), (3, 2, 6), (2, 3, 9)])
+def test_gram_equals_the_explicit_hankel_product(m, l, n_blocks, rng):
+    """Channel and lag counts that are not multiples of the 4 x 4 kernel blocks included."""
+    n_samples = 97
+    u = rng.normal(size=(3, m, n_samples))
+    y = rng.normal(size=(3, l, n_samples))
+    w = np.concatenate([u, y], axis=1)
+    columns = n_samples - n_blocks + 1
+    order = rng.permutation(n_blocks * (m + l))
+    got = hankel_gram(u, y, n_blocks, order)
+    for b in range(3):
+        hankel = np.concatenate([w[b, :, j:j + columns].T for j in range(n_blocks)], axis=1)
+        expected = (hankel.T @ hankel)[np.ix_(order, order)]
+        assert_allclose(got[b], expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+
+
+def test_finite_pulses_flags_only_the_bad_pulse(rng):
+    u, y = rng.normal(size=(4, 2, 50)), rng.normal(size=(4, 2, 50))
+    u[1, 0, 3] = np.nan
+    y[3, 1, 49] = np.inf
+    assert finite_pulses(u, y).tolist() == [True, False, True, False]
+
+
+def test_symmetric_eigenvalues_match_lapack_with_a_large_dynamic_range(rng):
+    q, _ = np.linalg.qr(rng.normal(size=(20, 20)))
+    values = np.concatenate([[3.0, 1.0], 1e-7 * rng.uniform(0.5, 2, 18)])
+    p = (q * values) @ q.T
+    got = symmetric_eigenvalues(p, LAPACK.dsterf)
+    assert_allclose(got, np.sort(values)[::-1], atol=1e-14 * values.max())
+
+
+def test_dominant_subspace_spans_the_leading_eigenvectors(rng):
+    q, _ = np.linalg.qr(rng.normal(size=(20, 20)))
+    values = np.concatenate([[2.0, 1.9, 0.5], 1e-3 * rng.uniform(size=17)])
+    p = (q * values) @ q.T
+    basis, leading, converged = dominant_subspace(p, 3, values.max())
+    assert converged
+    assert_allclose(basis.T @ basis, np.eye(3), atol=1e-12)
+    # the same span: the projector onto it equals the one onto the true eigenvectors
+    assert_allclose(basis @ basis.T, q[:, :3] @ q[:, :3].T, atol=1e-10)
+    assert_allclose(leading, values[:3], rtol=1e-12)
+
+
+def test_solve_small_solves_and_flags_singular_systems(rng):
+    lhs = rng.normal(size=(4, 4))
+    rhs = rng.normal(size=(4, 2))
+    assert_allclose(solve_small(lhs, rhs), np.linalg.solve(lhs, rhs), rtol=1e-10)
+    singular = lhs.copy()
+    singular[3] = singular[0]
+    assert np.isnan(solve_small(singular, rhs)).all()
+
+
+def test_leading_singular_values_only(rng):
+    """``all_singular_values=False``: the same A (eigenvalues), the leading values, NaN after."""
+    u = rng.normal(size=(5, 2, 300))
+    y = np.zeros((5, 2, 300))
+    for k in range(299):
+        y[:, 0, k + 1] = 0.95 * y[:, 0, k] + 0.1 * y[:, 1, k] + u[:, 0, k]
+        y[:, 1, k + 1] = -0.1 * y[:, 0, k] + 0.95 * y[:, 1, k] + u[:, 1, k]
+    y += 1e-3 * rng.normal(size=y.shape)
+    full = moesp(u, y, order=2, block_rows=6, input_matrices=False)
+    lean = moesp(u, y, order=2, block_rows=6, input_matrices=False, all_singular_values=False)
+    assert_allclose(np.sort_complex(lean.eigenvalues(continuous=False)),
+                    np.sort_complex(full.eigenvalues(continuous=False)), rtol=1e-10)
+    assert_allclose(lean.singular_values[:, :2], full.singular_values[:, :2], rtol=1e-10)
+    assert np.isnan(lean.singular_values[:, 2:]).all()
