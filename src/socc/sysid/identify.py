@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from ..errors import IdentificationError
 from ..pulses import PulseBatch
@@ -247,8 +248,23 @@ def _decimate(x, q, start):
     s0 = int(np.min(start)) if np.size(start) else 0
     # a common start keeps the batch rectangular; earlier samples only add zeros (RF off)
     n_blocks = (n - s0) // q
-    seg = x[..., s0:s0 + n_blocks * q]
-    return seg.reshape(seg.shape[:-1] + (n_blocks, q)).mean(-1), s0
+    flat = np.ascontiguousarray(x.reshape(-1, n), dtype=np.complex128)
+    return _block_means(flat, s0, q, n_blocks).reshape(x.shape[:-1] + (n_blocks,)), s0
+
+
+@njit(cache=True)
+def _block_means(x, start, q, n_blocks):
+    out = np.empty((x.shape[0], n_blocks), np.complex128)
+    inv = 1.0 / q
+    for b in range(x.shape[0]):
+        for j in range(n_blocks):
+            re = 0.0
+            im = 0.0
+            for k in range(start + j * q, start + (j + 1) * q):
+                re += x[b, k].real
+                im += x[b, k].imag
+            out[b, j] = complex(re * inv, im * inv)
+    return out
 
 
 def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits=True):
