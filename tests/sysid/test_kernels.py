@@ -76,3 +76,14 @@ def test_leading_singular_values_only(rng):
                     np.sort_complex(full.eigenvalues(continuous=False)), rtol=1e-10)
     assert_allclose(lean.singular_values[:, :2], full.singular_values[:, :2], rtol=1e-10)
     assert np.isnan(lean.singular_values[:, 2:]).all()
+
+
+def test_dominant_subspace_resolves_a_weak_second_direction(rng):
+    """lambda_1 / lambda_2 = 2.5e4 (a pulse that excites one direction far more than the
+    other): the second vector must still be accurate, the second pole depends on it."""
+    q, _ = np.linalg.qr(rng.normal(size=(20, 20)))
+    values = np.concatenate([[3e6, 120.0], rng.uniform(0.01, 0.06, 18)])
+    p = (q * values) @ q.T
+    basis, leading, converged = dominant_subspace(p, 2, values.max())
+    assert converged
+    assert np.abs(basis @ basis.T - q[:, :2] @ q[:, :2].T).max() < 1e-12

@@ -150,8 +150,9 @@ def dominant_subspace(p, n, largest, max_iterations=400):
 
     Subspace iteration with a Rayleigh-Ritz step, started from the ``n`` columns of ``p``
     with the largest diagonal; it converges at the rate ``lambda_(n+1) / lambda_n`` per step
-    (a few steps when the order is clear). ``largest`` is the largest eigenvalue (scale of
-    the convergence test). Returns the vectors, their eigenvalues and whether it converged.
+    (a few steps when the order is clear), until the residual is below ``1e-14 lambda_n`` or
+    stalls at the rounding floor (below ``1e-12 largest``, ``largest`` an upper bound of
+    ``lambda_1``). Returns the vectors, their eigenvalues and whether it converged.
     """
     size = p.shape[0]
     q = np.empty((size, n))
@@ -169,7 +170,7 @@ def dominant_subspace(p, n, largest, max_iterations=400):
     z = np.empty((size, n))
     t = np.empty((n, n))
     converged = False
-    tolerance = 1e-14 * largest
+    previous = np.inf
     for _ in range(max_iterations):
         for r in range(size):
             for j in range(n):
@@ -177,12 +178,14 @@ def dominant_subspace(p, n, largest, max_iterations=400):
                 for k in range(size):
                     s += p[r, k] * q[k, j]
                 z[r, j] = s
+        smallest = np.inf
         for i in range(n):
             for j in range(n):
                 s = 0.0
                 for r in range(size):
                     s += q[r, i] * z[r, j]
                 t[i, j] = s
+            smallest = min(smallest, abs(t[i, i]))
         residual = 0.0
         for r in range(size):
             for j in range(n):
@@ -190,9 +193,13 @@ def dominant_subspace(p, n, largest, max_iterations=400):
                 for i in range(n):
                     s -= q[r, i] * t[i, j]
                 residual += s * s
-        if np.sqrt(residual) <= tolerance:
+        residual = np.sqrt(residual)
+        # converged relative to the smallest wanted eigenvalue (a weak direction is what the
+        # second pole depends on), or stalled at the rounding floor ~ eps * lambda_1
+        if residual <= 1e-14 * smallest or (residual <= 1e-12 * largest and residual > 0.5 * previous):
             converged = True
             break
+        previous = residual
         q[:, :] = z
         if not _orthonormalize(q):
             break
