@@ -87,3 +87,21 @@ def test_dominant_subspace_resolves_a_weak_second_direction(rng):
     basis, leading, converged = dominant_subspace(p, 2, values.max())
     assert converged
     assert np.abs(basis @ basis.T - q[:, :2] @ q[:, :2].T).max() < 1e-12
+
+
+@pytest.mark.parametrize("n_samples", [1820, 1819, 7])
+def test_pulse_scan_matches_a_plain_numpy_reading(n_samples, rng):
+    from socc.sysid.pulse_status import scan_pulses
+
+    probe = rng.normal(size=(6, n_samples)) + 1j * rng.normal(size=(6, n_samples))
+    forward = rng.normal(size=(6, n_samples)) + 1j * rng.normal(size=(6, n_samples))
+    probe[1, 3] = np.nan
+    top = probe[2].real.max() + 1.0
+    probe[2, 2:6] = top + 1j * probe[2, 2:6].imag       # four samples stuck at the extreme
+    probe[3, 2:5] = (probe[3].real.max() + 1.0) + 1j * probe[3, 2:5].imag  # three: not a clip
+    finite, clipped, peak_v, peak_f, start, stop = scan_pulses(probe, forward)
+    assert finite.tolist() == [True, False, True, True, True, True]
+    assert clipped.tolist() == [False, False, n_samples >= 6, False, False, False]
+    ok = finite
+    assert_allclose(peak_v[ok], np.abs(probe[ok]).max(-1))
+    assert_allclose(peak_f[ok], np.abs(forward[ok]).max(-1))

@@ -22,25 +22,44 @@ STATUS_OK, STATUS_NO_RF, STATUS_INVALID = "ok", "no-rf", "invalid"
 
 @njit(cache=True, fastmath=True)
 def _extremes(probe, power_f, n):
-    """max |V|^2, max |F|^2, extremes of Re V and Im V, max |d|F|^2| (finite data only)."""
-    pv = 0.0
-    pf = 0.0
-    hi_re = -np.inf
-    lo_re = np.inf
-    hi_im = -np.inf
-    lo_im = np.inf
-    rise = 0.0
-    for k in range(n):
-        v = probe[k]
-        pv = max(pv, v.real * v.real + v.imag * v.imag)
-        pf = max(pf, power_f[k])
-        hi_re = max(hi_re, v.real)
-        lo_re = min(lo_re, v.real)
-        hi_im = max(hi_im, v.imag)
-        lo_im = min(lo_im, v.imag)
-    for k in range(1, n):
-        rise = max(rise, abs(power_f[k] - power_f[k - 1]))
-    return pv, pf, hi_re, lo_re, hi_im, lo_im, rise
+    """max |V|^2, max |F|^2, extremes of Re V and Im V, max |d|F|^2| (finite data only).
+
+    Two interleaved sets of accumulators: compiled max/min reductions do not vectorise, and
+    one set is bound by the latency of its dependency chain."""
+    pv0 = pv1 = pf0 = pf1 = rise0 = rise1 = 0.0
+    hr0 = hr1 = hi0 = hi1 = -np.inf
+    lr0 = lr1 = li0 = li1 = np.inf
+    half = n // 2
+    for j in range(half):
+        v = probe[2 * j]
+        w = probe[2 * j + 1]
+        pv0 = max(pv0, v.real * v.real + v.imag * v.imag)
+        pv1 = max(pv1, w.real * w.real + w.imag * w.imag)
+        hr0 = max(hr0, v.real)
+        hr1 = max(hr1, w.real)
+        lr0 = min(lr0, v.real)
+        lr1 = min(lr1, w.real)
+        hi0 = max(hi0, v.imag)
+        hi1 = max(hi1, w.imag)
+        li0 = min(li0, v.imag)
+        li1 = min(li1, w.imag)
+        pf0 = max(pf0, power_f[2 * j])
+        pf1 = max(pf1, power_f[2 * j + 1])
+    if n % 2:
+        v = probe[n - 1]
+        pv0 = max(pv0, v.real * v.real + v.imag * v.imag)
+        hr0 = max(hr0, v.real)
+        lr0 = min(lr0, v.real)
+        hi0 = max(hi0, v.imag)
+        li0 = min(li0, v.imag)
+        pf0 = max(pf0, power_f[n - 1])
+    for k in range(1, n - 1, 2):
+        rise0 = max(rise0, abs(power_f[k] - power_f[k - 1]))
+        rise1 = max(rise1, abs(power_f[k + 1] - power_f[k]))
+    if n % 2 == 0 and n >= 2:
+        rise0 = max(rise0, abs(power_f[n - 1] - power_f[n - 2]))
+    return (max(pv0, pv1), max(pf0, pf1), max(hr0, hr1), min(lr0, lr1), max(hi0, hi1), min(li0, li1),
+            max(rise0, rise1))
 
 
 @njit(cache=True)
