@@ -112,12 +112,11 @@ def _fit_kernel(probe, forward, sample_time, window, threshold, stride):
         countdown = 0
         for k in range(half, n_samples - half):
             countdown -= 1
-            inside = k + half < n_samples
             if countdown < 0:
                 countdown = stride - 1
                 v_re, v_im = sv_re * inv_w, sv_im * inv_w
                 a = v_re * v_re + v_im * v_im
-                if a > limit and inside:
+                if a > limit:
                     f_re, f_im = sf_re * inv_w, sf_im * inv_w
                     new_v, old_v = probe[b, k + half], probe[b, k - half]
                     d_re = (new_v.real - old_v.real) * scale
@@ -145,13 +144,12 @@ def _fit_kernel(probe, forward, sample_time, window, threshold, stride):
                     s_vf_im += cvf_im
                     s_vv += a
                     used += 1
-            if inside:
-                new_v, old_v = probe[b, k + half], probe[b, k - half]
-                new_f, old_f = forward[b, k + half], forward[b, k - half]
-                sv_re += new_v.real - old_v.real
-                sv_im += new_v.imag - old_v.imag
-                sf_re += new_f.real - old_f.real
-                sf_im += new_f.imag - old_f.imag
+            new_v, old_v = probe[b, k + half], probe[b, k - half]  # k + half <= n - 1 throughout
+            new_f, old_f = forward[b, k + half], forward[b, k - half]
+            sv_re += new_v.real - old_v.real
+            sv_im += new_v.imag - old_v.imag
+            sf_re += new_f.real - old_f.real
+            sf_im += new_f.imag - old_f.imag
         if used < 8:
             continue
         xx[0, 0], xx[0, 1], xx[0, 2] = s00, s01, s02
@@ -244,8 +242,7 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
         a = (s.real * s.real + s.imag * s.imag) * inv_w * inv_w
         if a > peak2:
             peak2 = a
-        if k + half < n:
-            s += probe[k + half] - probe[k - half]
+        s += probe[k + half] - probe[k - half]  # k + half <= n - 1 throughout
     limit2 = threshold * threshold * peak2
     sf = 0j
     for j in range(window):
@@ -260,13 +257,9 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
         vbar2 = vb_re * vb_re + vb_im * vb_im
         on_grid = phase == 0
         phase = phase + 1 if phase + 1 < stride else 0
-        inside = k + half < n
-        if inside:
-            new_v, old_v = probe[k + half], probe[k - half]
-            dv_re, dv_im = new_v.real - old_v.real, new_v.imag - old_v.imag
-        else:
-            dv_re = dv_im = 0.0
-        if on_grid and vbar2 > limit2 and inside and peak2 > 0:
+        new_v, old_v = probe[k + half], probe[k - half]  # k + half <= n - 1 throughout
+        dv_re, dv_im = new_v.real - old_v.real, new_v.imag - old_v.imag
+        if on_grid and vbar2 > limit2 and peak2 > 0:
             # x = (D - g Fbar) / Vbar * Ts
             n_re = dv_re * scale - (g_re * sf_re - g_im * sf_im)
             n_im = dv_im * scale - (g_re * sf_im + g_im * sf_re)
@@ -284,12 +277,11 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
                 lam_re, lam_im = lam.real, lam.imag
             w12[k] = -lam_re * inv_ts
             dw[k] = lam_im * inv_ts
-        if inside:
-            sv_re += dv_re
-            sv_im += dv_im
-            new_f, old_f = forward[k + half], forward[k - half]
-            sf_re += new_f.real - old_f.real
-            sf_im += new_f.imag - old_f.imag
+        sv_re += dv_re
+        sv_im += dv_im
+        new_f, old_f = forward[k + half], forward[k - half]
+        sf_re += new_f.real - old_f.real
+        sf_im += new_f.imag - old_f.imag
 
 
 @njit(cache=True)
