@@ -153,10 +153,11 @@ def _fill_gram(first, u, y, n, order, out):
 
 
 @njit(cache=True, boundscheck=False)
-def gram_into(first, u, y, b, n, order, natural, edges, target):
+def gram_into(first, u, y, b, n, order, natural, edges, target, upper_only=False):
     """Pulse ``b``'s Gram matrix from its first block row ``first (n_blocks, c, c)``: blocks
     (i, j) from T(0, j - i) and the edge corrections in the natural order (scratch
-    ``natural``, ``edges``), then gathered row by row, ``target[r, :] = G[order[r], order]``."""
+    ``natural``, ``edges``), then gathered row by row,
+    ``target[r, :] = G[order[r], order]`` (only ``k >= r`` with ``upper_only``)."""
     n_blocks, c = first.shape[0], first.shape[1]
     size = n_blocks * c
     tail, head = edges[0], edges[1]  # tail[i c + a] = w[a, N + i - 1], head[i c + a] = w[a, i - 1]
@@ -181,7 +182,7 @@ def gram_into(first, u, y, b, n, order, natural, edges, target):
     for r in range(size):
         source = natural[order[r]]
         row = target[r]
-        for k in range(size):
+        for k in range(r if upper_only else 0, size):
             row[k] = source[order[k]]
 
 

@@ -47,7 +47,7 @@ def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm
     n_past = np.array([ms + ls], np.int32)
     info = np.zeros(1, np.int32)
     for b in range(batch):
-        gram_into(first[b], u, y, b, n_columns, order, natural, edges, work)
+        gram_into(first[b], u, y, b, n_columns, order, natural, edges, work, True)
         ok = True
         for i in range(size):
             diagonal[i] = work[i, i]
