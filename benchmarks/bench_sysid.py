@@ -220,7 +220,7 @@ def main():
         "| --- | ---: | ---: | ---: |",
         f"| socc `physics` | {phys['physics_rate']:,.0f} | {phys['physics_bias']:+.3f} | {phys['physics_spread']:.3f} |",
         f"| socc `inverse` (via `identify`) | | {phys['inverse_bias']:+.3f} | {phys['inverse_spread']:.3f} |",
-        f"| socc `subspace` (decimated 16 us, via `identify`) | | {phys['subspace_bias']:+.1f} | {phys['subspace_spread']:.1f} |",
+        f"| socc `subspace` (decimated 32 us, 5 block rows, via `identify`) | | {phys['subspace_bias']:+.1f} | {phys['subspace_spread']:.1f} |",
     ]
     if "llrf_decay_rate" in phys:
         lines += [

@@ -167,3 +167,19 @@ def test_inverse_pulse_values_are_the_power_weighted_means_of_its_traces(lorentz
     weight_late = np.where(late, weight, 0.0)
     expected_late = np.sum(np.nan_to_num(trace) * weight_late, -1) / weight_late.sum(-1)
     assert_allclose(result.extra["half_bandwidth_late"], expected_late, rtol=1e-9)
+
+
+def test_subspace_detuning_has_the_sign_of_the_cavity(rng):
+    """Noise-free cavity, order 2 is exact: |dw| from the eigenvalues, its sign from the
+    rotation sense of C A C^-1 in the I/Q basis, for either sign of the detuning."""
+    n = 1820
+    forward = np.tile(np.r_[np.zeros(20), np.full(n - 420, 24.0), np.zeros(400)] + 0j, (2, 1))
+    forward[:, 20:n - 400] *= 1 + 0.1 * (rng.normal(size=(2, n - 420)) + 1j * rng.normal(size=(2, n - 420)))
+    w12 = np.array([[900.0], [900.0]])
+    dw = np.array([[2 * np.pi * 150], [-2 * np.pi * 150]])
+    probe = simulate_cavity(forward, w12, dw, EXT, TS)
+    batch = PulseBatch(forward[None], probe[None], sample_rate_hz=1 / TS)
+    result = identify(batch, "subspace", calibration=False, fits=False)
+    assert np.sign(result.detuning[0]).tolist() == [1.0, -1.0]
+    # block means of a ZOH-driven cavity are not exactly a ZOH system: a few percent
+    assert_allclose(np.abs(result.detuning[0]), 2 * np.pi * 150, rtol=0.05)

@@ -205,7 +205,14 @@ def dominant_subspace(p, n, largest, max_iterations=400):
             break
     t = 0.5 * (t + t.T)
     values, vectors = _small_symmetric_eig(t)
-    return q @ vectors, values, converged
+    rotated = np.zeros((size, n))
+    for r in range(size):
+        for j in range(n):
+            s = 0.0
+            for i in range(n):
+                s += q[r, i] * vectors[i, j]
+            rotated[r, j] = s
+    return rotated, values, converged
 
 
 @njit(cache=True)

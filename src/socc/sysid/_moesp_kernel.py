@@ -98,9 +98,17 @@ def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm
                 continue
             for i in range(n):
                 sv[b, i] = np.sqrt(max(leading[i], 0.0))
-        up = q[:ls - l]
-        down = q[l:]
-        a = solve_small(up.T @ up, up.T @ down)
+        # shift equation Gamma_up A = Gamma_down by normal equations (small loops: a BLAS
+        # call per 2 x 2 product costs more than the product)
+        gram_up = np.zeros((n, n))
+        cross = np.zeros((n, n))
+        for r in range(ls - l):
+            for i in range(n):
+                qi = q[r, i]
+                for j in range(n):
+                    gram_up[i, j] += qi * q[r, j]
+                    cross[i, j] += qi * q[r + l, j]
+        a = solve_small(gram_up, cross)
         if not np.all(np.isfinite(a)):
             sv[b, :] = np.nan
             continue

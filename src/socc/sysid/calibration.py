@@ -25,9 +25,10 @@ from numba import njit
 __all__ = ["Calibration", "calibrate", "rf_windows", "reference_plane_mismatch"]
 
 
-def reference_plane_mismatch(probe, forward, reflected, step=7):
+def reference_plane_mismatch(probe, forward, reflected, step=16):
     """RMS of ``V - (F + R)`` relative to the RMS probe, per waveform (every ``step``-th sample:
-    one in seven is plenty to see a 2 % mismatch); NaN samples are skipped."""
+    one in sixteen, ~110 per 1.8 ms pulse, is plenty to see a 2 % mismatch and reads a
+    quarter of the cache lines); NaN samples are skipped."""
     n = probe.shape[-1]
     shape = probe.shape[:-1]
     flat = lambda x: np.ascontiguousarray(x.reshape(-1, n))

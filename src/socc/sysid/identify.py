@@ -6,10 +6,14 @@ Methods
     The paper's black-box model (section III.C): a real 2-input 2-output state-space model of
     order 2 with disturbance matrix K, identified by PO-MOESP from ``[Re F, Im F]`` and
     ``[Re V, Im V]``. The waveform is first averaged over blocks of ``decimation`` samples
-    (16 us by default) from the start of the RF pulse to the end of the record: at 1 MHz,
-    10 block rows span only 10 us of a 1.1 ms time constant and the estimate is poor (the
-    second pole drifts to a meaningless value); at 16 us a block-row window covers 160 us
-    and the record keeps ~110 samples, above the 99 that 10 block rows need.
+    (32 us by default) from the start of the RF pulse to the end of the record, with
+    ``block_rows`` 5 by default: at 1 MHz, 10 block rows span only 10 us of a 1.1 ms time
+    constant and the estimate is poor (the second pole drifts to a meaningless value). What
+    matters is the time a block-row window spans, 160 us here; 16 us x 10 block rows spans
+    the same and gives the same bias and spread on simulated pulses (-210 / 44 Hz against
+    -201 / 41 Hz, 32 cavities x 20 pulses), but 32 us x 5 keeps 40 x 40 instead of 80 x 80
+    matrices: a station pulse in half the time. The record keeps ~56 samples, above the 49
+    that 5 block rows need.
 ``greybox``
     The grey-box model of eq. 2-5 (constant ``w12``, ``dw`` and complex drive gain) fitted by
     prediction-error minimisation of the simulated output (scipy ``least_squares``), the paper's
@@ -157,7 +161,7 @@ def _prepare_forward(batch, calibration):
 
 
 def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", decimation=None,
-             block_rows=10, order=2, window=None, drive_gain=None, keep_traces=False, fits=True,
+             block_rows=5, order=2, window=None, drive_gain=None, keep_traces=False, fits=True,
              scan=None) -> Identification:
     """Identify every (pulse, cavity) of ``batch`` with one of ``METHODS``.
 
@@ -169,9 +173,10 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
         Calibrate forward/reflected from the pulses (:func:`socc.sysid.calibrate`) before the
         estimators: ``"auto"`` when ``probe != forward + reflected`` by more than 2 %.
     decimation : int, optional
-        Block averaging before ``subspace``/``greybox`` (default 16 us worth of samples).
+        Block averaging before ``subspace``/``greybox`` (default 32 us worth of samples for
+        ``subspace``, 4 us for ``greybox``).
     block_rows, order : int
-        Subspace parameters (the paper's order 2).
+        Subspace parameters (default 5 block rows, see above; the paper's order 2).
     window : int, optional
         Window of the physics estimators (default 32 us worth of samples).
     drive_gain : complex array, optional
@@ -248,7 +253,9 @@ def _decimate(x, q, start):
     s0 = int(np.min(start)) if np.size(start) else 0
     # a common start keeps the batch rectangular; earlier samples only add zeros (RF off)
     n_blocks = (n - s0) // q
-    flat = np.ascontiguousarray(x.reshape(-1, n), dtype=np.complex128)
+    flat = np.ascontiguousarray(x.reshape(-1, n))
+    if flat.dtype not in (np.complex64, np.complex128):
+        flat = flat.astype(np.complex128)
     return _block_means(flat, s0, q, n_blocks).reshape(x.shape[:-1] + (n_blocks,)), s0
 
 
@@ -271,7 +278,7 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits
     from .regression import estimate_initial_state
     from .subspace import minimum_samples, moesp
 
-    q = max(1, int(round(16e-6 / ts))) if decimation is None else int(decimation)
+    q = max(1, int(round(32e-6 / ts))) if decimation is None else int(decimation)
     v, s0 = _decimate(probe, q, start)
     f, _ = _decimate(forward, q, start)
     needed = minimum_samples(block_rows, 2, 2)
@@ -281,17 +288,18 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits
     u, y = _iq(f), _iq(v)
     model = moesp(u, y, order=order, block_rows=block_rows, sample_time=q * ts, input_matrices=fits,
                   all_singular_values=fits)
-    eig = model.eigenvalues()
-    # lambda_1 has the larger imaginary part
-    order_idx = np.argsort(-eig.imag, axis=-1)
-    eig = np.take_along_axis(eig, order_idx, axis=-1)
+    if model.order == 2:  # lambda_1 has the larger imaginary part
+        z = model.eigenvalues(continuous=False)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = np.log(z) / model.sample_time
+        swap = lam[..., 1].imag > lam[..., 0].imag
+        eig = np.where(swap[..., None], lam[..., ::-1], lam)
+    else:
+        eig = model.eigenvalues()
+        eig = np.take_along_axis(eig, np.argsort(-eig.imag, axis=-1), axis=-1)
     w12 = -eig.real.mean(-1)
     # the sign of the detuning from the rotation sense in the output basis (C A C^-1)
-    physical = np.full(model.A.shape, np.nan)
-    finite = np.all(np.isfinite(model.C), axis=(-2, -1)) & np.all(np.isfinite(model.A), axis=(-2, -1))
-    with np.errstate(all="ignore"):
-        physical[finite] = model.C[finite] @ model.A[finite] @ np.linalg.pinv(model.C[finite])
-    sense = np.sign(physical[..., 1, 0] - physical[..., 0, 1])
+    sense = _rotation_sense(model.A, model.C)
     dw = np.abs(eig[..., 0].imag) * np.where(sense == 0, 1, sense)
     valid = model.valid & ok
     fit_p = np.full(ok.shape + (2,), np.nan)
@@ -317,6 +325,25 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits
         fit_p[idx] = nrmse_fit(sub(y), np.nan_to_num(prediction), mask)
         fit_s[idx] = nrmse_fit(sub(y), simulation, mask)
     return eig, w12, dw, fit_p, fit_s, model
+
+
+def _rotation_sense(A, C):
+    """Sign of the rotation of ``C A C^-1`` (the dynamics in the I/Q output basis): +1 when
+    the field turns counter-clockwise. For a square 2 x 2 ``C`` through its adjugate
+    (``C^-1 = adj(C) / det C``), otherwise through the pseudo-inverse; 0 where undefined."""
+    with np.errstate(all="ignore"):
+        if C.shape[-2:] == (2, 2) and A.shape[-2:] == (2, 2):
+            m = C @ A
+            c00, c01, c10, c11 = C[..., 0, 0], C[..., 0, 1], C[..., 1, 0], C[..., 1, 1]
+            # (C A adj C)[1, 0] - (C A adj C)[0, 1], adj C = [[c11, -c01], [-c10, c00]]
+            turn = (m[..., 1, 0] * c11 - m[..., 1, 1] * c10) - (m[..., 0, 1] * c00 - m[..., 0, 0] * c01)
+            sense = np.sign(turn) * np.sign(c00 * c11 - c01 * c10)
+        else:
+            physical = np.full(A.shape[:-2] + (C.shape[-2], C.shape[-2]), np.nan)
+            finite = np.all(np.isfinite(C), axis=(-2, -1)) & np.all(np.isfinite(A), axis=(-2, -1))
+            physical[finite] = C[finite] @ A[finite] @ np.linalg.pinv(C[finite])
+            sense = np.sign(physical[..., 1, 0] - physical[..., 0, 1])
+    return np.nan_to_num(sense)
 
 
 def _greybox(probe, forward, ts, w12, dw, gain, ok, start, decimation):

@@ -68,12 +68,21 @@ class StateSpaceModel:
         With ``continuous=True`` (default) they are mapped to continuous time,
         ``log(z) / sample_time`` in rad/s (per second when sample_time is in s).
         """
-        z = np.full(self.A.shape[:-1], np.nan + 0j)
-        finite = np.all(np.isfinite(self.A), axis=(-2, -1))
-        z[finite] = np.linalg.eigvals(self.A[finite])
+        if self.A.shape[-1] == 2:  # closed form: half trace +/- sqrt(discriminant)
+            a, b, c, d = self.A[..., 0, 0], self.A[..., 0, 1], self.A[..., 1, 0], self.A[..., 1, 1]
+            root = np.sqrt((0.25 * (a - d) ** 2 + b * c).astype(complex))
+            z = 0.5 * (a + d)[..., None] + np.stack([root, -root], axis=-1)
+        else:
+            z = np.full(self.A.shape[:-1], np.nan + 0j)
+            finite = np.all(np.isfinite(self.A), axis=(-2, -1))
+            z[finite] = np.linalg.eigvals(self.A[finite])
         if continuous:
             with np.errstate(divide="ignore", invalid="ignore"):
                 z = np.log(z.astype(complex)) / self.sample_time
+        if z.shape[-1] == 2:  # the same order as the lexsort below, without its overhead
+            im = np.round(z.imag, 12)
+            swap = (im[..., 1] < im[..., 0]) | ((im[..., 1] == im[..., 0]) & (z.real[..., 1] < z.real[..., 0]))
+            return np.where(swap[..., None], z[..., ::-1], z)
         order = np.lexsort((z.real, np.round(z.imag, 12)), axis=-1)
         return np.take_along_axis(z, order, axis=-1)
 
