@@ -54,9 +54,10 @@ def subspace_rows(batch):
         return out
 
     rate_ac, _ = _rate(lambda: socc_run(input_matrices=False), n)
+    rate_lean, _ = _rate(lambda: socc_run(input_matrices=False, all_singular_values=False), n)
     rate_all, _ = _rate(lambda: socc_run(), n)
     ours = np.concatenate([m.eigenvalues() for m in socc_run(input_matrices=False)])
-    result = {"socc_ac": rate_ac, "socc_all": rate_all}
+    result = {"socc_ac": rate_ac, "socc_lean": rate_lean, "socc_all": rate_all}
     try:
         import ctrlsys
     except ImportError:
@@ -74,7 +75,7 @@ def subspace_rows(batch):
                 eig.append(np.linalg.eigvals(out[0]))
             return eig
 
-        result["slicot_ac"], _ = _rate(lambda: slicot("C", "N"), m_sub, repeat=2)
+        result["slicot_ac"], _ = _rate(lambda: slicot("C", "N"), m_sub, repeat=3)
         result["slicot_all"], _ = _rate(lambda: slicot("A", "K"), m_sub, repeat=2)
         theirs = np.log(np.array(slicot("C", "N")).astype(complex)) / 1e-6
         theirs = np.sort_complex(theirs)
@@ -196,12 +197,13 @@ def main():
         "",
         "| implementation | what | pulses/s | vs SLICOT |",
         "| --- | --- | ---: | ---: |",
-        f"| socc `moesp` (batched) | A, C, singular values (eigenvalues) | {sub['socc_ac']:,.0f} | {ratio(sub['socc_ac'], 'slicot_ac')} |",
+        f"| socc `moesp` (batched) | A, C, all singular values | {sub['socc_ac']:,.0f} | {ratio(sub['socc_ac'], 'slicot_ac')} |",
+        f"| socc `moesp` (batched), `all_singular_values=False` | A, C, leading singular values (the eigenvalues a monitor needs) | {sub['socc_lean']:,.0f} | {ratio(sub['socc_lean'], 'slicot_ac')} |",
         f"| socc `moesp` (batched) | A, B, C, D, covariances, K | {sub['socc_all']:,.0f} | {ratio(sub['socc_all'], 'slicot_all')} |",
     ]
     if "slicot_ac" in sub:
         lines += [
-            f"| SLICOT IB01AD+IB01BD (ctrlsys), METH=M/C, ALG=C | A, C | {sub['slicot_ac']:,.0f} | 1.0x |",
+            f"| SLICOT IB01AD+IB01BD (ctrlsys), METH=M/C, ALG=C | A, C, all singular values | {sub['slicot_ac']:,.0f} | 1.0x |",
             f"| SLICOT IB01AD+IB01BD (ctrlsys), JOB=A, JOBCK=K | A, B, C, D, K | {sub['slicot_all']:,.0f} | 1.0x |",
         ]
     if "sippy" in sub:
