@@ -79,6 +79,17 @@ def symmetric_eigenvalues(a, dsterf):
 
 
 @njit(cache=True, fastmath=_FAST)
+def small_matmul(a, b, out):
+    """``out = a @ b`` by loops: for a few rows a BLAS call costs more than the product."""
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            s = 0.0
+            for k in range(a.shape[1]):
+                s += a[i, k] * b[k, j]
+            out[i, j] = s
+
+
+@njit(cache=True, fastmath=_FAST)
 def _orthonormalize(q):
     """Modified Gram-Schmidt twice on the columns of q (size, n); False if rank-deficient."""
     size, n = q.shape
@@ -172,19 +183,10 @@ def dominant_subspace(p, n, largest, max_iterations=400):
     converged = False
     previous = np.inf
     for _ in range(max_iterations):
-        for r in range(size):
-            for j in range(n):
-                s = 0.0
-                for k in range(size):
-                    s += p[r, k] * q[k, j]
-                z[r, j] = s
+        small_matmul(p, q, z)
+        small_matmul(q.T, z, t)
         smallest = np.inf
         for i in range(n):
-            for j in range(n):
-                s = 0.0
-                for r in range(size):
-                    s += q[r, i] * z[r, j]
-                t[i, j] = s
             smallest = min(smallest, abs(t[i, i]))
         residual = 0.0
         for r in range(size):
@@ -205,13 +207,8 @@ def dominant_subspace(p, n, largest, max_iterations=400):
             break
     t = 0.5 * (t + t.T)
     values, vectors = _small_symmetric_eig(t)
-    rotated = np.zeros((size, n))
-    for r in range(size):
-        for j in range(n):
-            s = 0.0
-            for i in range(n):
-                s += q[r, i] * vectors[i, j]
-            rotated[r, j] = s
+    rotated = np.empty((size, n))
+    small_matmul(q, vectors, rotated)
     return rotated, values, converged
 
 

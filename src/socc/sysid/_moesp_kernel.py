@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._dense import dominant_subspace, solve_small, symmetric_eigenvalues
+from ._dense import dominant_subspace, small_matmul, solve_small, symmetric_eigenvalues
 from ._gram import gram_into
 
 
@@ -35,6 +35,8 @@ def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm
     edges = np.zeros((2, size))
     diagonal = np.empty(size)
     p = np.empty((ls, ls))
+    gram_up = np.empty((n, n))
+    cross = np.empty((n, n))
     lower = np.array([ord("L")], np.int8)
     right = np.array([ord("R")], np.int8)
     trans = np.array([ord("T")], np.int8)
@@ -98,16 +100,10 @@ def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm
                 continue
             for i in range(n):
                 sv[b, i] = np.sqrt(max(leading[i], 0.0))
-        # shift equation Gamma_up A = Gamma_down by normal equations (small loops: a BLAS
-        # call per 2 x 2 product costs more than the product)
-        gram_up = np.zeros((n, n))
-        cross = np.zeros((n, n))
-        for r in range(ls - l):
-            for i in range(n):
-                qi = q[r, i]
-                for j in range(n):
-                    gram_up[i, j] += qi * q[r, j]
-                    cross[i, j] += qi * q[r + l, j]
+        # shift equation Gamma_up A = Gamma_down by normal equations
+        up = q[:ls - l]
+        small_matmul(up.T, up, gram_up)
+        small_matmul(up.T, q[l:], cross)
         a = solve_small(gram_up, cross)
         if not np.all(np.isfinite(a)):
             sv[b, :] = np.nan
