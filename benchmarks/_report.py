@@ -13,7 +13,8 @@ HEADER = """# Benchmarks
 
 Measured by the scripts in `benchmarks/`, each run with one command (given in its section);
 peers are measured in the same run on the same machine. Single-threaded BLAS
-(`OMP_NUM_THREADS=1`, `OPENBLAS_NUM_THREADS=1`) unless a section says otherwise. The test suite
+(`OMP_NUM_THREADS=1`, `OPENBLAS_NUM_THREADS=1`) and compiled kernels (`numba.set_num_threads(1)`)
+unless a column says otherwise. The test suite
 never asserts a wall-clock time; these figures are the speed record. `bash benchmarks/run_all.sh`
 runs them all (about 40 minutes). The machine is a shared 2-core VM: the same code measured
 between runs varies by up to a factor 1.5 (SLICOT itself gave 2,800-5,900 pulses/s), so compare
@@ -22,8 +23,31 @@ the rows of one table, measured in the same run, rather than tables of different
 
 
 def single_thread() -> None:
-    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    """One thread for BLAS and for socc's compiled kernels (numba's pool keeps all cores, so a
+    benchmark can ask for more with :func:`threads`)."""
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")
+    import numba
+
+    numba.set_num_threads(1)
+
+
+def threads(count: int):
+    """Context manager: ``count`` threads (at most the cores) for the compiled kernels."""
+    import contextlib
+
+    import numba
+
+    @contextlib.contextmanager
+    def scope():
+        before = numba.get_num_threads()
+        numba.set_num_threads(min(count, numba.config.NUMBA_NUM_THREADS))
+        try:
+            yield numba.get_num_threads()
+        finally:
+            numba.set_num_threads(before)
+
+    return scope()
 
 
 def machine() -> str:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 
-from _report import single_thread, write_section
+from _report import single_thread, threads, write_section
 
 single_thread()
 
@@ -114,9 +114,12 @@ def physics_rows(batch, truth):
     f = batch.forward.astype(np.complex64)
     n = p.shape[0] * p.shape[1]
     rate, _ = _rate(lambda: physics_fit(p, f, batch.sample_time), n)
+    with threads(2) as count:
+        rate2, _ = _rate(lambda: physics_fit(p, f, batch.sample_time), n)
     fit = physics_fit(p, f, batch.sample_time)
     error = fit["half_bandwidth"] / (2 * np.pi) - truth
-    out = {"physics_rate": rate, "physics_bias": float(np.mean(error)),
+    out = {"physics_rate": rate, "physics_rate_2": rate2 if count == 2 else float("nan"),
+           "physics_bias": float(np.mean(error)),
            "physics_spread": float(np.mean(np.std(error, axis=0)))}
     inv = identify(batch, "inverse")
     err_inv = inv.half_bandwidth / (2 * np.pi) - truth
@@ -168,17 +171,22 @@ def lorentz_bias():
 
 
 def station_latency(batch):
+    """ms per station pulse: estimates only on 1 and on 2 threads, and with the fits (1 thread)."""
     one = batch.select(0)
     rows = {}
-    for method in ("physics", "inverse", "subspace"):
-        _, quick = _rate(lambda: identify(one, method, fits=False), 1, repeat=20)
-        _, full = _rate(lambda: identify(one, method), 1, repeat=5)
-        rows[method] = (quick * 1e3, full * 1e3)
     from socc.detect import Detector
 
     detector = Detector(reference_pulses=min(50, batch.n_pulses)).fit(batch)
-    _, seconds = _rate(lambda: detector.score(one), 1, repeat=20)
-    rows["detector (physics features + decision)"] = (seconds * 1e3, float("nan"))
+    for method in ("physics", "inverse", "subspace", "detector"):
+        run = (lambda: detector.score(one)) if method == "detector" else (lambda: identify(one, method, fits=False))
+        _, quick = _rate(run, 1, repeat=50)
+        with threads(2) as count:
+            _, quick2 = _rate(run, 1, repeat=50)
+        full = float("nan")
+        if method != "detector":
+            _, full = _rate(lambda: identify(one, method), 1, repeat=5)
+        rows["detector (physics features + decision)" if method == "detector" else method] = (
+            quick * 1e3, quick2 * 1e3 if count == 2 else float("nan"), full * 1e3)
     return rows
 
 
@@ -221,6 +229,7 @@ def main():
         "| estimator | cavity-pulses/s | bias (Hz) | spread (Hz) |",
         "| --- | ---: | ---: | ---: |",
         f"| socc `physics` | {phys['physics_rate']:,.0f} | {phys['physics_bias']:+.3f} | {phys['physics_spread']:.3f} |",
+        f"| socc `physics`, 2 threads | {phys['physics_rate_2']:,.0f} | | |",
         f"| socc `inverse` (via `identify`) | | {phys['inverse_bias']:+.3f} | {phys['inverse_spread']:.3f} |",
         f"| socc `subspace` (decimated 32 us, 5 block rows, via `identify`) | | {phys['subspace_bias']:+.1f} | {phys['subspace_spread']:.1f} |",
     ]
@@ -241,11 +250,12 @@ def main():
         "The constant-coefficient models (greybox, subspace) are biased by the swing, as the paper",
         "observed for its black-box residuals; the energy-balance estimators are not.",
         "",
-        "One station pulse (32 cavities) through `identify`, end to end:",
+        "One station pulse (32 cavities) through `identify`, end to end (the compiled kernels share",
+        "the cavities among numba's threads; `NUMBA_NUM_THREADS` or `numba.set_num_threads` set how many):",
         "",
-        "| method | ms, estimates only | ms, with fits to prediction and simulation |",
-        "| --- | ---: | ---: |",
-    ] + [f"| {k} | {v[0]:.2f} | " + (f"{v[1]:.2f}" if np.isfinite(v[1]) else "n/a") + " |"
+        "| method | ms, estimates only, 1 thread | ms, estimates only, 2 threads | ms, with fits, 1 thread |",
+        "| --- | ---: | ---: | ---: |",
+    ] + [f"| {k} | {v[0]:.2f} | " + " | ".join(f"{x:.2f}" if np.isfinite(x) else "n/a" for x in v[1:]) + " |"
          for k, v in latency.items()]
     write_section("bench_sysid", "\n".join(lines))
 

@@ -105,3 +105,28 @@ def test_pulse_scan_matches_a_plain_numpy_reading(n_samples, rng):
     ok = finite
     assert_allclose(peak_v[ok], np.abs(probe[ok]).max(-1))
     assert_allclose(peak_f[ok], np.abs(forward[ok]).max(-1))
+
+
+@pytest.mark.parametrize("method", ["physics", "inverse", "subspace"])
+def test_results_do_not_depend_on_the_number_of_threads(method):
+    """The compiled kernels share pulses among numba's threads; each pulse is computed alone."""
+    import numba
+
+    from socc.cavity import Station, StationConfig
+    from socc.cavity.scenarios import records_to_batch
+    from socc.sysid import identify
+
+    rng = np.random.default_rng(11)
+    config = StationConfig.tesla(8, rng)
+    station = Station(config, rng)
+    batch = records_to_batch([station.step(0.8 * config.quench_limit) for _ in range(3)], config)
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        alone = identify(batch, method, fits=False)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        shared = identify(batch, method, fits=False)
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(alone.half_bandwidth, shared.half_bandwidth)
+    np.testing.assert_array_equal(alone.detuning, shared.detuning)

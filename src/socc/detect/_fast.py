@@ -12,8 +12,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
+from .._threads import run_bounds
 from ..sysid.physics import trace_row
 
 __all__ = ["fused_features"]
@@ -46,18 +47,30 @@ def _clipped_mean(trace, weight, lo, hi, k_sigma):
     return total / norm if norm > 0 else np.nan
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length, qfit_length,
-                   stride):
+                   stride, n_runs):
     """Arrays (batch, 9): w12, w12_late, w12_decay, dw, detuning_step, loaded_q, glitch, spikes, n_trace.
 
-    The traces are evaluated on every ``stride``-th sample (``k % stride == 0``)."""
+    The traces are evaluated on every ``stride``-th sample (``k % stride == 0``). Waveforms are
+    shared among numba's threads in ``n_runs`` contiguous runs (:mod:`socc._threads`)."""
     batch, n = probe.shape
     out = np.full((batch, 9), np.nan)
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, batch)
+        _features_run(lo, hi, probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length,
+                      qfit_length, stride, out)
+    return out
+
+
+@njit(cache=True)
+def _features_run(lo, hi, probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length,
+                  qfit_length, stride, out):
+    n = probe.shape[1]
     tw = np.empty(n)
     td = np.empty(n)
     weight = np.empty(n)
-    for b in range(batch):
+    for b in range(lo, hi):
         if not ok[b]:
             continue
         s0, s1 = start[b], stop[b]
@@ -136,4 +149,3 @@ def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f
         out[b, 6] = biggest / max(level, 1e-12)
         out[b, 7] = 1.0 if biggest > 10 * level + 1e-12 else 0.0
         out[b, 8] = count
-    return out

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._threads import runs
 from ..pulses import PulseBatch
 from ..sysid import identify
 from ..sysid.pulse_status import scan_pulses
@@ -201,7 +202,7 @@ def _fast_features(batch, method, calibration, scan):
     out = fused_features(flat(probe), flat(forward), np.ascontiguousarray(gain.reshape(-1)),
                          scan[4].reshape(-1).astype(np.int64), scan[5].reshape(-1).astype(np.int64),
                          ok.reshape(-1), ts, window, batch.f0_hz, int(round(150e-6 / ts)), int(round(300e-6 / ts)),
-                         TRACE_STRIDE)
+                         TRACE_STRIDE, runs(int(np.prod(shape))))
     out = out.reshape(shape + (9,))
     w12, w12_late, w12_decay, dw, step, ql, glitch, spikes = (out[..., i] for i in range(8))
     # identify() marks a usable pulse without any valid trace sample invalid

@@ -16,7 +16,7 @@ in place (channel ``a < m`` of ``w`` is ``u[a]``, the others ``y[a - m]``): no s
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 __all__ = ["hankel_gram", "first_block_row", "finite_pulses", "upper_cholesky"]
 
@@ -64,11 +64,11 @@ def _lagged_block(x0, x1, x2, x3, z0, z1, z2, z3, n):
     return (s00, s01, s02, s03, s10, s11, s12, s13, s20, s21, s22, s23, s30, s31, s32, s33)
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def finite_pulses(u, y):
     """Per pulse: are all samples of ``u`` and ``y`` finite?"""
     out = np.ones(u.shape[0], np.bool_)
-    for b in range(u.shape[0]):
+    for b in prange(u.shape[0]):
         for x in (u[b], y[b]):
             for row in range(x.shape[0]):
                 for k in range(x.shape[1]):
@@ -85,14 +85,14 @@ def first_block_row(u, y, n_blocks):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _first_block_row(u, y, n_blocks, out):
     """``out[b, d, a, e] = sum_{k<N} w[b, a, k] w[b, e, k + d]`` in blocks of 4 channels x 4 lags
     (the last block of each repeats its last channel/lag and discards the copies)."""
     batch, n_samples = u.shape[0], u.shape[2]
     c = u.shape[1] + y.shape[1]
     n = n_samples - n_blocks + 1
-    for b in range(batch):
+    for b in prange(batch):  # pulses are independent: numba's threads share them
         for a0 in range(0, c, 4):
             x0 = _channel(u, y, b, a0)[:n]
             x1 = _channel(u, y, b, min(a0 + 1, c - 1))[:n]

@@ -11,23 +11,36 @@ that fail a check get ``valid = False`` and NaN; nothing raises.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ._dense import dominant_subspace, small_matmul, solve_small, symmetric_eigenvalues
+from .._threads import run_bounds
 from ._gram import gram_into
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
-                        gamma, A, C, sv, valid, all_values):
+                        gamma, A, C, sv, valid, all_values, n_runs):
     """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
     (pre-filled NaN / False). Without ``all_values`` only the ``n`` leading singular values
     are computed (the Ritz values of the subspace iteration), the rest stay NaN.
 
     The Gram matrix of each pulse is built in SLICOT's order ``[Uf Up Yp Yf]`` (``order``)
     from its first block row ``first`` and the signals ``u``, ``y`` (:mod:`._gram`), in cache.
+    Pulses are shared among numba's threads in ``n_runs`` contiguous runs (:mod:`socc._threads`).
     """
-    batch, size = first.shape[0], first.shape[1] * first.shape[2]
+    batch = first.shape[0]
+    for r in prange(n_runs):
+        lo, hi = run_bounds(r, n_runs, batch)
+        _observability_run(lo, hi, first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+                           gamma, A, C, sv, valid, all_values)
+
+
+@njit(cache=True)
+def _observability_run(lo, hi, first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+                       gamma, A, C, sv, valid, all_values):
+    """Pulses ``lo <= b < hi`` of :func:`moesp_observability`, one set of scratch arrays."""
+    size = first.shape[1] * first.shape[2]
     ms, ls = m * s, l * s
     n_factor = 2 * ms + ls
     work = np.empty((size, size))
@@ -48,7 +61,7 @@ def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm
     zero = np.zeros(1)
     n_past = np.array([ms + ls], np.int32)
     info = np.zeros(1, np.int32)
-    for b in range(batch):
+    for b in range(lo, hi):
         gram_into(first[b], u, y, b, n_columns, order, natural, edges, work, True)
         ok = True
         for i in range(size):

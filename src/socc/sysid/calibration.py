@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 __all__ = ["Calibration", "calibrate", "rf_windows", "reference_plane_mismatch"]
 
@@ -35,10 +35,10 @@ def reference_plane_mismatch(probe, forward, reflected, step=16):
     return _mismatch(flat(probe), flat(forward), flat(reflected), int(step)).reshape(shape)
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _mismatch(probe, forward, reflected, step):
     out = np.empty(probe.shape[0])
-    for b in range(probe.shape[0]):
+    for b in prange(probe.shape[0]):
         error = 0.0
         power = 0.0
         for k in range(0, probe.shape[1], step):

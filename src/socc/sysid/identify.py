@@ -36,7 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..errors import IdentificationError
 from ..pulses import PulseBatch
@@ -259,11 +259,11 @@ def _decimate(x, q, start):
     return _block_means(flat, s0, q, n_blocks).reshape(x.shape[:-1] + (n_blocks,)), s0
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _block_means(x, start, q, n_blocks):
     out = np.empty((x.shape[0], n_blocks), np.complex128)
     inv = 1.0 / q
-    for b in range(x.shape[0]):
+    for b in prange(x.shape[0]):
         for j in range(n_blocks):
             re = 0.0
             im = 0.0

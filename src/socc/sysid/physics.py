@@ -29,7 +29,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
+
+from .._threads import run_bounds, runs
 
 __all__ = ["physics_fit", "inverse_traces", "default_window"]
 
@@ -73,18 +75,27 @@ def _solve3(xx, xy):
     return sol
 
 
-@njit(cache=True)
-def _fit_kernel(probe, forward, sample_time, window, threshold, stride):
+@njit(cache=True, parallel=True)
+def _fit_kernel(probe, forward, sample_time, window, threshold, stride, n_runs):
     # probe, forward: (batch, n_samples) complex. Per entry: w12_d, Re g_d, Im g_d, dw_d,
     # samples used, rms residual of the energy equation.
-    batch, n_samples = probe.shape
-    half = window // 2
+    batch = probe.shape[0]
     out = np.full((batch, 6), np.nan)
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, batch)
+        _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out)
+    return out
+
+
+@njit(cache=True)
+def _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out):
+    n_samples = probe.shape[1]
+    half = window // 2
     xx = np.zeros((3, 3))
     xy = np.zeros(3)
     scale = 1.0 / (window * sample_time)
     inv_w = 1.0 / window
-    for b in range(batch):
+    for b in range(lo, hi):
         peak = 0.0
         for k in range(0, n_samples, 4):  # the windowed field is smooth: every 4th sample finds its peak
             v = probe[b, k]
@@ -170,7 +181,6 @@ def _fit_kernel(probe, forward, sample_time, window, threshold, stride):
         out[b, 3] = (s_imd - (g * complex(s_vf_re, s_vf_im)).imag) / s_vv
         out[b, 4] = used
         out[b, 5] = math.sqrt(max(resid, 0.0) / used)
-    return out
 
 
 def _to_continuous(w12_d, dw_d, sample_time):
@@ -211,7 +221,7 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
     p = np.ascontiguousarray(probe.reshape(-1, probe.shape[-1]), dtype=dtype)
     f = np.ascontiguousarray(forward.reshape(-1, forward.shape[-1]), dtype=dtype)
     stride = max(1, window // 8) if stride is None else max(1, int(stride))
-    raw = _fit_kernel(p, f, float(sample_time), window, float(threshold), stride)
+    raw = _fit_kernel(p, f, float(sample_time), window, float(threshold), stride, runs(p.shape[0]))
     w12, dw = _to_continuous(raw[:, 0], raw[:, 3], sample_time)
     return {
         "half_bandwidth": w12.reshape(shape),
@@ -284,18 +294,35 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
         sf_im += new_f.imag - old_f.imag
 
 
-@njit(cache=True)
-def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw):
-    for b in range(probe.shape[0]):
-        trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1)
+@njit(cache=True, parallel=True)
+def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw, n_runs):
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, probe.shape[0])
+        for b in range(lo, hi):
+            trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1)
 
 
-@njit(cache=True)
-def _inverse_summary_kernel(probe, forward, sample_time, window, threshold, gain, start, stop, w12, dw, out):
-    """Traces into ``w12``/``dw`` (one row per waveform, or one scratch row), and the
-    ``|V|^2``-weighted means over ``[start, stop)`` and over its last quarter into ``out``."""
+@njit(cache=True, parallel=True)
+def _inverse_summary_kernel(probe, forward, sample_time, window, threshold, gain, start, stop, w12, dw, out,
+                            n_runs):
+    """Traces into ``w12``/``dw`` (one row per waveform; with a single row given, a scratch
+    row per thread instead), and the ``|V|^2``-weighted means over ``[start, stop)`` and over
+    its last quarter into ``out``."""
     keep = w12.shape[0] == probe.shape[0]
-    for b in range(probe.shape[0]):
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, probe.shape[0])
+        if keep:
+            _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop,
+                                 w12, dw, out, True)
+        else:
+            _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop,
+                                 np.empty((1, probe.shape[1])), np.empty((1, probe.shape[1])), out, False)
+
+
+@njit(cache=True)
+def _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop, w12, dw, out,
+                         keep):
+    for b in range(lo, hi):
         row = b if keep else 0
         w12[row, :] = np.nan
         dw[row, :] = np.nan
@@ -342,7 +369,7 @@ def inverse_summary(probe, forward, sample_time, drive_gain, start, stop, *, win
     dw = np.empty((rows, n))
     out = np.empty((p.shape[0], 4))
     _inverse_summary_kernel(p, f, float(sample_time), window, float(threshold), gain, flat_int(start),
-                            np.minimum(flat_int(stop), n), w12, dw, out)
+                            np.minimum(flat_int(stop), n), w12, dw, out, runs(p.shape[0]))
     values = tuple(out[:, i].reshape(shape) for i in range(4))
     traces = (w12.reshape(probe.shape), dw.reshape(probe.shape)) if keep_traces else None
     return values, traces
@@ -365,5 +392,5 @@ def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, thre
     gain = np.ascontiguousarray(np.broadcast_to(np.asarray(drive_gain, np.complex128), shape).reshape(-1))
     w12 = np.full(p.shape, np.nan)
     dw = np.full(p.shape, np.nan)
-    _inverse_kernel(p, f, float(sample_time), window, float(threshold), gain, w12, dw)
+    _inverse_kernel(p, f, float(sample_time), window, float(threshold), gain, w12, dw, runs(p.shape[0]))
     return w12.reshape(probe.shape), dw.reshape(probe.shape)

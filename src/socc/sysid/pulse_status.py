@@ -13,7 +13,9 @@ One compiled pass per waveform also finds the RF window (steepest rise and fall 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
+
+from .._threads import run_bounds, runs
 
 __all__ = ["pulse_status", "scan_pulses", "STATUS_OK", "STATUS_NO_RF", "STATUS_INVALID"]
 
@@ -92,8 +94,8 @@ def _clipped(probe, hi_re, lo_re, hi_im, lo_im, clip_run):
     return False
 
 
-@njit(cache=True, fastmath={"reassoc", "contract"})
-def _scan(probe, forward, clip_run):
+@njit(cache=True, fastmath={"reassoc", "contract"}, parallel=True)
+def _scan(probe, forward, clip_run, n_runs):
     batch, n = probe.shape
     finite = np.ones(batch, np.bool_)
     clipped = np.zeros(batch, np.bool_)
@@ -101,8 +103,17 @@ def _scan(probe, forward, clip_run):
     peak_f = np.zeros(batch)
     start = np.zeros(batch, np.int64)
     stop = np.full(batch, n, np.int64)
-    power_f = np.empty(n)
-    for b in range(batch):
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, batch)
+        power_f = np.empty(n)
+        _scan_run(lo, hi, probe, forward, clip_run, power_f, finite, clipped, peak_v, peak_f, start, stop)
+    return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
+
+
+@njit(cache=True, fastmath={"reassoc", "contract"})
+def _scan_run(lo, hi, probe, forward, clip_run, power_f, finite, clipped, peak_v, peak_f, start, stop):
+    n = probe.shape[1]
+    for b in range(lo, hi):
         v_row = probe[b]
         f_row = forward[b]
         check = 0.0
@@ -134,7 +145,6 @@ def _scan(probe, forward, clip_run):
                 break
         start[b] = 0 if (first < 0 or power_f[0] > 0.09 * pf) else first
         stop[b] = last if last > start[b] else n
-    return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
 
 
 def scan_pulses(probe, forward, *, clip_run=4):
@@ -149,8 +159,8 @@ def scan_pulses(probe, forward, *, clip_run=4):
         probe = probe.astype(np.complex128)
     if forward.dtype not in (np.complex64, np.complex128):
         forward = forward.astype(np.complex128)
-    out = _scan(np.ascontiguousarray(probe.reshape(-1, n)), np.ascontiguousarray(forward.reshape(-1, n)),
-                int(clip_run))
+    flat_probe = np.ascontiguousarray(probe.reshape(-1, n))
+    out = _scan(flat_probe, np.ascontiguousarray(forward.reshape(-1, n)), int(clip_run), runs(flat_probe.shape[0]))
     return tuple(x.reshape(shape) for x in out)
 
 

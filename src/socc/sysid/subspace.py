@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import IdentificationError
+from .._threads import runs
 from ._gram import finite_pulses, first_block_row, hankel_gram, upper_cholesky
 from ._lapack import LAPACK
 from ._moesp_kernel import moesp_observability
@@ -196,7 +197,7 @@ def _moesp_observability(u, y, layout, s, m, l, n, natural_gram, all_singular_va
     singular_values = np.full((batch, ls), np.nan)
     valid = np.zeros(batch, bool)
     moesp_observability(first, u, y, columns, layout.permuted.astype(np.int64), m, l, s, n, LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
-                        gamma, A, C, singular_values, valid, all_singular_values)
+                        gamma, A, C, singular_values, valid, all_singular_values, runs(batch))
     gram = hankel_gram(u, y, 2 * s, first=first) if natural_gram else None  # B, D, covariances read the natural order
     return gamma, A, C, singular_values, valid, gram
 

@@ -1,0 +1,24 @@
+"""How compiled batch kernels share their pulses among numba's threads.
+
+A kernel over a batch takes ``n_runs = runs(batch)`` (computed here, in Python: a compiled
+call of ``numba.get_num_threads`` would keep the kernel out of numba's disk cache) and splits
+the batch into that many contiguous runs, one per thread, each allocating its scratch arrays
+once. The thread count is numba's: all cores unless ``NUMBA_NUM_THREADS`` or
+``numba.set_num_threads`` say otherwise (the benchmarks' single-core figures set 1). Pulses are
+independent, so results do not depend on the number of threads (tested).
+"""
+
+from __future__ import annotations
+
+from numba import get_num_threads, njit
+
+
+def runs(batch: int) -> int:
+    """Number of runs for a batch: one per thread, never more than the items (at least 1)."""
+    return max(1, min(int(batch), get_num_threads()))
+
+
+@njit(cache=True)
+def run_bounds(run, n_runs, batch):
+    """``[lo, hi)`` of run ``run`` of ``n_runs`` over ``batch`` items."""
+    return run * batch // n_runs, (run + 1) * batch // n_runs
