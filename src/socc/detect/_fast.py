@@ -56,6 +56,10 @@ def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f
     shared among numba's threads in ``n_runs`` contiguous runs (:mod:`socc._threads`)."""
     batch, n = probe.shape
     out = np.full((batch, 9), np.nan)
+    if n_runs == 1:  # no thread launch
+        _features_run(0, batch, probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length,
+                      qfit_length, stride, out)
+        return out
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, batch)
         _features_run(lo, hi, probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length,

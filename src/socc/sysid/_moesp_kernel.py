@@ -30,6 +30,10 @@ def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm
     Pulses are shared among numba's threads in ``n_runs`` contiguous runs (:mod:`socc._threads`).
     """
     batch = first.shape[0]
+    if n_runs == 1:  # no thread launch
+        _observability_run(0, batch, first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+                           gamma, A, C, sv, valid, all_values)
+        return
     for r in prange(n_runs):
         lo, hi = run_bounds(r, n_runs, batch)
         _observability_run(lo, hi, first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,

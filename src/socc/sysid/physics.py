@@ -81,6 +81,9 @@ def _fit_kernel(probe, forward, sample_time, window, threshold, stride, n_runs):
     # samples used, rms residual of the energy equation.
     batch = probe.shape[0]
     out = np.full((batch, 6), np.nan)
+    if n_runs == 1:  # no thread launch
+        _fit_run(0, batch, probe, forward, sample_time, window, threshold, stride, out)
+        return out
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, batch)
         _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out)
@@ -309,6 +312,10 @@ def _inverse_summary_kernel(probe, forward, sample_time, window, threshold, gain
     row per thread instead), and the ``|V|^2``-weighted means over ``[start, stop)`` and over
     its last quarter into ``out``."""
     keep = w12.shape[0] == probe.shape[0]
+    if n_runs == 1:  # no thread launch
+        _inverse_summary_run(0, probe.shape[0], probe, forward, sample_time, window, threshold, gain, start, stop,
+                             w12, dw, out, keep)
+        return
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, probe.shape[0])
         if keep:

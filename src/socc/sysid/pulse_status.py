@@ -103,6 +103,9 @@ def _scan(probe, forward, clip_run, n_runs):
     peak_f = np.zeros(batch)
     start = np.zeros(batch, np.int64)
     stop = np.full(batch, n, np.int64)
+    if n_runs == 1:  # no thread launch
+        _scan_run(0, batch, probe, forward, clip_run, np.empty(n), finite, clipped, peak_v, peak_f, start, stop)
+        return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, batch)
         power_f = np.empty(n)
