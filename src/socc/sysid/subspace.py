@@ -196,9 +196,11 @@ def _moesp_observability(u, y, layout, s, m, l, n, natural_gram, all_singular_va
     C = np.full((batch, l, n), np.nan)
     singular_values = np.full((batch, ls), np.nan)
     valid = np.zeros(batch, bool)
-    moesp_observability(first, u, y, columns, layout.permuted.astype(np.int64), m, l, s, n, LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
+    moesp_observability(first, u, y, columns, layout.permuted.astype(np.int64), m, l, s, n,
+                        LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
                         gamma, A, C, singular_values, valid, all_singular_values, runs(batch))
-    gram = hankel_gram(u, y, 2 * s, first=first) if natural_gram else None  # B, D, covariances read the natural order
+    # B, D and the covariances read the natural order
+    gram = hankel_gram(u, y, 2 * s, first=first) if natural_gram else None
     return gamma, A, C, singular_values, valid, gram
 
 
@@ -230,8 +232,8 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
     layout = _Layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
     if method == "moesp":
-        gamma, A, C, singular_values, valid, gram = _moesp_observability(u, y, layout, s, m, l, n, input_matrices,
-                                                                               all_singular_values)
+        gamma, A, C, singular_values, valid, gram = _moesp_observability(
+            u, y, layout, s, m, l, n, input_matrices, all_singular_values)
         valid &= finite
         # invalid entries get a harmless finite basis for the batched steps below (and NaN at the end)
         gamma[~valid] = np.eye(l * s, n)
