@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .._threads import run_bounds, runs
+
 __all__ = ["hankel_gram", "first_block_row", "finite_pulses", "upper_cholesky"]
 
 _FAST = {"reassoc", "contract"}
@@ -64,35 +66,60 @@ def _lagged_block(x0, x1, x2, x3, z0, z1, z2, z3, n):
     return (s00, s01, s02, s03, s10, s11, s12, s13, s20, s21, s22, s23, s30, s31, s32, s33)
 
 
-@njit(cache=True, parallel=True)
 def finite_pulses(u, y):
     """Per pulse: are all samples of ``u`` and ``y`` finite?"""
     out = np.ones(u.shape[0], np.bool_)
-    for b in prange(u.shape[0]):
+    _finite_runs(u, y, out, runs(u.shape[0]))
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _finite_runs(u, y, out, n_runs):
+    if n_runs == 1:  # no thread launch
+        _finite_run(0, u.shape[0], u, y, out)
+        return
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, u.shape[0])
+        _finite_run(lo, hi, u, y, out)
+
+
+@njit(cache=True)
+def _finite_run(lo, hi, u, y, out):
+    for b in range(lo, hi):
         for x in (u[b], y[b]):
             for row in range(x.shape[0]):
                 for k in range(x.shape[1]):
                     if not np.isfinite(x[row, k]):
                         out[b] = False
-    return out
 
 
 def first_block_row(u, y, n_blocks):
     """``T(0, d)``, shaped (batch, n_blocks, c, c), of C-contiguous float64 ``u``, ``y``."""
     c = u.shape[1] + y.shape[1]
     out = np.empty((u.shape[0], n_blocks, c, c))
-    _first_block_row(u, y, n_blocks, out)
+    _first_block_rows(u, y, n_blocks, out, runs(u.shape[0]))
     return out
 
 
 @njit(cache=True, parallel=True)
-def _first_block_row(u, y, n_blocks, out):
-    """``out[b, d, a, e] = sum_{k<N} w[b, a, k] w[b, e, k + d]`` in blocks of 4 channels x 4 lags
-    (the last block of each repeats its last channel/lag and discards the copies)."""
-    batch, n_samples = u.shape[0], u.shape[2]
+def _first_block_rows(u, y, n_blocks, out, n_runs):
+    if n_runs == 1:  # no thread launch
+        _first_block_row(0, u.shape[0], u, y, n_blocks, out)
+        return
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, u.shape[0])
+        _first_block_row(lo, hi, u, y, n_blocks, out)
+
+
+@njit(cache=True)
+def _first_block_row(lo, hi, u, y, n_blocks, out):
+    """``out[b, d, a, e] = sum_{k<N} w[b, a, k] w[b, e, k + d]`` for pulses ``lo <= b < hi``, in
+    blocks of 4 channels x 4 lags (the last block of each repeats its last channel/lag and
+    discards the copies)."""
+    n_samples = u.shape[2]
     c = u.shape[1] + y.shape[1]
     n = n_samples - n_blocks + 1
-    for b in prange(batch):  # pulses are independent: numba's threads share them
+    for b in range(lo, hi):
         for a0 in range(0, c, 4):
             x0 = _channel(u, y, b, a0)[:n]
             x1 = _channel(u, y, b, min(a0 + 1, c - 1))[:n]

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from .._threads import run_bounds, runs
+
 __all__ = ["Calibration", "calibrate", "rf_windows", "reference_plane_mismatch"]
 
 
@@ -32,13 +34,25 @@ def reference_plane_mismatch(probe, forward, reflected, step=16):
     n = probe.shape[-1]
     shape = probe.shape[:-1]
     flat = lambda x: np.ascontiguousarray(x.reshape(-1, n))
-    return _mismatch(flat(probe), flat(forward), flat(reflected), int(step)).reshape(shape)
+    probe = flat(probe)
+    out = np.empty(probe.shape[0])
+    _mismatch_runs(probe, flat(forward), flat(reflected), int(step), out, runs(probe.shape[0]))
+    return out.reshape(shape)
 
 
 @njit(cache=True, parallel=True)
-def _mismatch(probe, forward, reflected, step):
-    out = np.empty(probe.shape[0])
-    for b in prange(probe.shape[0]):
+def _mismatch_runs(probe, forward, reflected, step, out, n_runs):
+    if n_runs == 1:  # no thread launch
+        _mismatch(0, probe.shape[0], probe, forward, reflected, step, out)
+        return
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, probe.shape[0])
+        _mismatch(lo, hi, probe, forward, reflected, step, out)
+
+
+@njit(cache=True)
+def _mismatch(lo, hi, probe, forward, reflected, step, out):
+    for b in range(lo, hi):
         error = 0.0
         power = 0.0
         for k in range(0, probe.shape[1], step):
@@ -50,7 +64,6 @@ def _mismatch(probe, forward, reflected, step):
                 error += e2
                 power += p2
         out[b] = np.sqrt(error / power) if power > 0 else np.nan
-    return out
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit, prange
 
+from .._threads import run_bounds, runs
+
 from ..errors import IdentificationError
 from ..pulses import PulseBatch
 from .calibration import calibrate, reference_plane_mismatch, rf_windows
@@ -256,14 +258,25 @@ def _decimate(x, q, start):
     flat = np.ascontiguousarray(x.reshape(-1, n))
     if flat.dtype not in (np.complex64, np.complex128):
         flat = flat.astype(np.complex128)
-    return _block_means(flat, s0, q, n_blocks).reshape(x.shape[:-1] + (n_blocks,)), s0
+    out = np.empty((flat.shape[0], n_blocks), np.complex128)
+    _block_means_runs(flat, s0, q, n_blocks, out, runs(flat.shape[0]))
+    return out.reshape(x.shape[:-1] + (n_blocks,)), s0
 
 
 @njit(cache=True, parallel=True)
-def _block_means(x, start, q, n_blocks):
-    out = np.empty((x.shape[0], n_blocks), np.complex128)
+def _block_means_runs(x, start, q, n_blocks, out, n_runs):
+    if n_runs == 1:  # no thread launch
+        _block_means(0, x.shape[0], x, start, q, n_blocks, out)
+        return
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, x.shape[0])
+        _block_means(lo, hi, x, start, q, n_blocks, out)
+
+
+@njit(cache=True)
+def _block_means(lo, hi, x, start, q, n_blocks, out):
     inv = 1.0 / q
-    for b in prange(x.shape[0]):
+    for b in range(lo, hi):
         for j in range(n_blocks):
             re = 0.0
             im = 0.0
@@ -271,7 +284,6 @@ def _block_means(x, start, q, n_blocks):
                 re += x[b, k].real
                 im += x[b, k].imag
             out[b, j] = complex(re * inv, im * inv)
-    return out
 
 
 def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits=True):
