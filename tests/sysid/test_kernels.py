@@ -130,3 +130,27 @@ def test_results_do_not_depend_on_the_number_of_threads(method):
         numba.set_num_threads(before)
     np.testing.assert_array_equal(alone.half_bandwidth, shared.half_bandwidth)
     np.testing.assert_array_equal(alone.detuning, shared.detuning)
+
+
+def test_detector_scores_do_not_depend_on_the_number_of_threads():
+    import numba
+
+    from socc.cavity import Station, StationConfig
+    from socc.cavity.scenarios import records_to_batch
+    from socc.detect import Detector
+
+    rng = np.random.default_rng(12)
+    config = StationConfig.tesla(8, rng)
+    station = Station(config, rng)
+    batch = records_to_batch([station.step(0.8 * config.quench_limit) for _ in range(12)], config)
+    detector = Detector(reference_pulses=8).fit(batch)
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        alone = detector.score(batch)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        shared = detector.score(batch)
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(alone.score, shared.score)
+    np.testing.assert_array_equal(alone.alarm, shared.alarm)
