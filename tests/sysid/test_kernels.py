@@ -154,3 +154,51 @@ def test_detector_scores_do_not_depend_on_the_number_of_threads():
         numba.set_num_threads(before)
     np.testing.assert_array_equal(alone.score, shared.score)
     np.testing.assert_array_equal(alone.alarm, shared.alarm)
+
+
+def _energy_fit_reference(probe, forward, ts, window, threshold, stride):
+    """The energy-balance least squares of socc.sysid.physics, written plainly in numpy."""
+    n = probe.size
+    starts = np.arange(0, n - window, stride)  # window [s, s + window), difference uses s + window
+    vbar = np.array([probe[s:s + window].mean() for s in starts])
+    fbar = np.array([forward[s:s + window].mean() for s in starts])
+    d = (probe[starts + window] - probe[starts]) / (window * ts)
+    a = np.abs(vbar) ** 2
+    keep = a > threshold ** 2 * a.max()
+    cvf, cvd = np.conj(vbar[keep]) * fbar[keep], np.conj(vbar[keep]) * d[keep]
+    x = np.stack([-a[keep], cvf.real, -cvf.imag], axis=1)
+    sol = np.linalg.solve(x.T @ x, x.T @ cvd.real)
+    dw = (cvd.imag.sum() - ((sol[1] + 1j * sol[2]) * cvf.sum()).imag) / a[keep].sum()
+    return sol, dw, keep.sum()
+
+
+@pytest.mark.parametrize("n_samples, window, stride", [(1820, 32, 4), (1817, 32, 4), (601, 30, 4), (500, 12, 3)])
+def test_energy_fit_kernel_matches_a_plain_numpy_fit(n_samples, window, stride, rng):
+    """Lengths that are no multiple of the stride, and strides that do not divide the window."""
+    from socc.sysid._energy_fit import _fit_kernel
+
+    t = np.arange(n_samples) * 1e-6
+    forward = np.where(t < 0.6 * t[-1], 1.0, 0.0) * np.exp(0.4j) + 0.01 * rng.normal(size=n_samples)
+    lam = (-2 * np.pi * 230 + 2j * np.pi * 60) * 1e-6
+    probe = np.zeros(n_samples, complex)
+    for k in range(1, n_samples):
+        probe[k] = probe[k - 1] * np.exp(lam) + 2e-3 * forward[k - 1]
+    probe += 1e-4 * (rng.normal(size=n_samples) + 1j * rng.normal(size=n_samples))
+    got = _fit_kernel(probe[None], forward[None], 1e-6, window, 0.05, stride, 1)[0]
+    sol, dw, used = _energy_fit_reference(probe, forward, 1e-6, window, 0.05, stride)
+    assert got[4] == used
+    assert_allclose(got[0], sol[0], rtol=1e-9)
+    # the kernel's 1e-10 ridge moves the weakly excited Im g by ~1e-8 of |g|
+    assert_allclose(got[1:3], sol[1:], atol=1e-7 * np.abs(sol[1:]).max())
+    assert_allclose(got[3], dw, rtol=1e-6)
+
+
+def test_energy_fit_of_a_pulse_with_a_nan_sample_is_nan(rng):
+    from socc.sysid import physics_fit
+
+    probe = np.exp(-np.arange(400) / 300) + 0j
+    forward = np.ones(400, complex)
+    probe = np.stack([probe, probe])
+    probe[1, 200] = np.nan
+    fit = physics_fit(probe, np.stack([forward, forward]), 1e-6)
+    assert np.isfinite(fit["half_bandwidth"][0]) and np.isnan(fit["half_bandwidth"][1])

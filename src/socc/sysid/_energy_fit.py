@@ -1,0 +1,205 @@
+"""Compiled kernel of :func:`socc.sysid.physics_fit`: the energy-balance least squares per pulse.
+
+Each waveform is read once, in three passes that the compiler can pipeline or vectorise
+(a single pass with running window sums is bound by the latency of their additions):
+
+1. sums of blocks of ``gcd``-sized sample groups (the stride divides the window, so every
+   window is a whole number of blocks) and the first probe sample of each block;
+2. the window means on the stride grid, from running sums over blocks, and their peak;
+3. the normal equations over the grid points above threshold, as a masked reduction.
+
+The window at grid point ``g`` spans samples ``[g stride, g stride + window)``; its difference
+quotient uses samples ``g stride + window`` and ``g stride`` (the first samples of blocks
+``g step + wb`` and ``g step``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .._threads import run_bounds
+
+@njit(cache=True)
+def _solve3(xx, xy):
+    """Solve the symmetric 3x3 system with column scaling (Cramer); NaN if singular."""
+    sc = np.empty(3)
+    for i in range(3):
+        sc[i] = math.sqrt(xx[i, i]) if xx[i, i] > 0 else 1.0
+    m = np.empty((3, 3))
+    r = np.empty(3)
+    for i in range(3):
+        r[i] = xy[i] / sc[i]
+        for j in range(3):
+            m[i, j] = xx[i, j] / (sc[i] * sc[j])
+        # a tiny ridge keeps an unexcited unknown (Im g when V and F stay in phase) at zero
+        m[i, i] += 1e-10
+    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    c01 = m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0]
+    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    det = m[0, 0] * c00 - m[0, 1] * c01 + m[0, 2] * c02
+    sol = np.full(3, np.nan)
+    if not abs(det) > 1e-12:
+        return sol
+    sol[0] = (r[0] * c00 - m[0, 1] * (r[1] * m[2, 2] - m[1, 2] * r[2]) + m[0, 2] * (r[1] * m[2, 1] - m[1, 1] * r[2])) / det
+    sol[1] = (m[0, 0] * (r[1] * m[2, 2] - m[1, 2] * r[2]) - r[0] * c01 + m[0, 2] * (m[1, 0] * r[2] - r[1] * m[2, 0])) / det
+    sol[2] = (m[0, 0] * (m[1, 1] * r[2] - r[1] * m[2, 1]) - m[0, 1] * (m[1, 0] * r[2] - r[1] * m[2, 0]) + r[0] * c02) / det
+    for i in range(3):
+        sol[i] /= sc[i]
+    return sol
+
+
+@njit(cache=True, parallel=True)
+def _fit_kernel(probe, forward, sample_time, window, threshold, stride, n_runs):
+    # probe, forward: (batch, n_samples) complex. Per entry: w12_d, Re g_d, Im g_d, dw_d,
+    # samples used, rms residual of the energy equation.
+    batch = probe.shape[0]
+    out = np.full((batch, 6), np.nan)
+    if n_runs == 1:  # no thread launch
+        _fit_run(0, batch, probe, forward, sample_time, window, threshold, stride, out)
+        return out
+    for run in prange(n_runs):
+        lo, hi = run_bounds(run, n_runs, batch)
+        _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out)
+    return out
+
+
+@njit(cache=True)
+def _block_sums(row_p, row_f, bs, n_blocks, blk):
+    """Rows 0-3 of ``blk``: sums of Re/Im probe and forward over each block of ``bs`` samples but
+    the last (only its first sample is needed, and it may be partial); rows 4-5: each block's
+    first probe sample."""
+    if bs == 4:
+        for i in range(n_blocks - 1):
+            o = 4 * i
+            p0, p1, p2, p3 = row_p[o], row_p[o + 1], row_p[o + 2], row_p[o + 3]
+            f0, f1, f2, f3 = row_f[o], row_f[o + 1], row_f[o + 2], row_f[o + 3]
+            # pairwise: four short chains the processor overlaps, not one long one
+            blk[0, i] = (np.float64(p0.real) + p1.real) + (np.float64(p2.real) + p3.real)
+            blk[1, i] = (np.float64(p0.imag) + p1.imag) + (np.float64(p2.imag) + p3.imag)
+            blk[2, i] = (np.float64(f0.real) + f1.real) + (np.float64(f2.real) + f3.real)
+            blk[3, i] = (np.float64(f0.imag) + f1.imag) + (np.float64(f2.imag) + f3.imag)
+    else:
+        for i in range(n_blocks - 1):
+            o = bs * i
+            a0 = a1 = a2 = a3 = 0.0
+            for j in range(bs):
+                v, f = row_p[o + j], row_f[o + j]
+                a0 += v.real
+                a1 += v.imag
+                a2 += f.real
+                a3 += f.imag
+            blk[0, i], blk[1, i], blk[2, i], blk[3, i] = a0, a1, a2, a3
+    for i in range(n_blocks):
+        blk[4, i], blk[5, i] = row_p[bs * i].real, row_p[bs * i].imag
+
+
+@njit(cache=True)
+def _window_means(blk, wb, step, n_grid, inv_w, grid):
+    s0 = s1 = s2 = s3 = 0.0
+    for i in range(wb):
+        s0 += blk[0, i]
+        s1 += blk[1, i]
+        s2 += blk[2, i]
+        s3 += blk[3, i]
+    peak = 0.0
+    for g in range(n_grid):
+        v_re, v_im = s0 * inv_w, s1 * inv_w
+        grid[0, g], grid[1, g] = v_re, v_im
+        grid[2, g], grid[3, g] = s2 * inv_w, s3 * inv_w
+        a = v_re * v_re + v_im * v_im
+        grid[4, g] = a
+        peak = max(peak, a)
+        i0 = g * step
+        if g + 1 < n_grid:
+            for j in range(step):
+                s0 += blk[0, i0 + wb + j] - blk[0, i0 + j]
+                s1 += blk[1, i0 + wb + j] - blk[1, i0 + j]
+                s2 += blk[2, i0 + wb + j] - blk[2, i0 + j]
+                s3 += blk[3, i0 + wb + j] - blk[3, i0 + j]
+    return peak
+
+
+@njit(cache=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
+def _normal_sums(blk, grid, wb, step, n_grid, scale, limit, acc):
+    s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+    t0 = t1 = t2 = 0.0
+    s_imd = s_vf_re = s_vf_im = s_vv = s_yy = used = 0.0
+    for g in range(n_grid):
+        a = grid[4, g]
+        m = 1.0 if a > limit else 0.0
+        v_re, v_im = grid[0, g] * m, grid[1, g] * m
+        f_re, f_im = grid[2, g], grid[3, g]
+        i = g * step
+        d_re = (blk[4, i + wb] - blk[4, i]) * scale
+        d_im = (blk[5, i + wb] - blk[5, i]) * scale
+        am = a * m
+        cvf_re = v_re * f_re + v_im * f_im
+        cvf_im = v_re * f_im - v_im * f_re
+        cvd_re = v_re * d_re + v_im * d_im
+        cvd_im = v_re * d_im - v_im * d_re
+        s00 += am * am
+        s01 -= am * cvf_re
+        s02 += am * cvf_im
+        s11 += cvf_re * cvf_re
+        s12 -= cvf_re * cvf_im
+        s22 += cvf_im * cvf_im
+        t0 -= am * cvd_re
+        t1 += cvf_re * cvd_re
+        t2 -= cvf_im * cvd_re
+        s_yy += cvd_re * cvd_re
+        s_imd += cvd_im
+        s_vf_re += cvf_re
+        s_vf_im += cvf_im
+        s_vv += am
+        used += m
+    acc[0], acc[1], acc[2], acc[3], acc[4], acc[5] = s00, s01, s02, s11, s12, s22
+    acc[6], acc[7], acc[8], acc[9] = t0, t1, t2, s_yy
+    acc[10], acc[11], acc[12], acc[13], acc[14] = s_imd, s_vf_re, s_vf_im, s_vv, used
+
+
+@njit(cache=True)
+def _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out):
+    n_samples = probe.shape[1]
+    bs = stride
+    while window % bs != 0 or stride % bs != 0:
+        bs -= 1
+    wb, step = window // bs, stride // bs
+    n_grid = (n_samples - 1 - window) // stride + 1 if n_samples > window else 0
+    n_blocks = ((n_grid - 1) * stride + window) // bs + 1 if n_grid > 0 else 0
+    blk = np.empty((6, n_blocks))
+    grid = np.empty((5, max(n_grid, 0)))
+    acc = np.empty(15)
+    xx = np.empty((3, 3))
+    xy = np.empty(3)
+    scale = 1.0 / (window * sample_time)
+    inv_w = 1.0 / window
+    for b in range(lo, hi):
+        if n_grid < 8:
+            continue
+        _block_sums(probe[b], forward[b], bs, n_blocks, blk)
+        peak = _window_means(blk, wb, step, n_grid, inv_w, grid)
+        if not (peak > 0.0 and peak < np.inf):
+            continue
+        _normal_sums(blk, grid, wb, step, n_grid, scale, threshold * threshold * peak, acc)
+        used = acc[14]
+        if used < 8:
+            continue
+        xx[0, 0], xx[0, 1], xx[0, 2] = acc[0], acc[1], acc[2]
+        xx[1, 0], xx[1, 1], xx[1, 2] = acc[1], acc[3], acc[4]
+        xx[2, 0], xx[2, 1], xx[2, 2] = acc[2], acc[4], acc[5]
+        xy[0], xy[1], xy[2] = acc[6], acc[7], acc[8]
+        sol = _solve3(xx, xy)
+        if not np.isfinite(sol[0]):
+            continue
+        g_ = complex(sol[1], sol[2])
+        resid = acc[9] - 2 * (sol[0] * xy[0] + sol[1] * xy[1] + sol[2] * xy[2])
+        for i in range(3):
+            for j in range(3):
+                resid += sol[i] * xx[i, j] * sol[j]
+        out[b, 0], out[b, 1], out[b, 2] = sol[0], sol[1], sol[2]
+        out[b, 3] = (acc[10] - (g_ * complex(acc[11], acc[12])).imag) / acc[13]
+        out[b, 4] = used
+        out[b, 5] = math.sqrt(max(resid, 0.0) / used)
