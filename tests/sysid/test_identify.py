@@ -152,14 +152,20 @@ def test_real_processed_pulse_matches_the_reference_traces(shared_data):
 
 
 def test_inverse_pulse_values_are_the_power_weighted_means_of_its_traces(lorentz_batch):
+    """Means over the trace samples k = half + 4 i, the same with or without kept traces."""
+    from socc.sysid.physics import default_window
     from socc.sysid.pulse_status import scan_pulses
 
     batch = lorentz_batch[0].select(slice(0, 2))
     result = identify(batch, "inverse", keep_traces=True)
+    quick = identify(batch, "inverse")
+    assert_allclose(quick.half_bandwidth, result.half_bandwidth, rtol=1e-12)
+    assert_allclose(quick.detuning, result.detuning, rtol=1e-12)
     trace = result.extra["half_bandwidth_trace"]
     start, stop = scan_pulses(batch.probe, batch.forward)[4:6]
     k = np.arange(batch.n_samples)
-    on = (k >= start[..., None]) & (k < stop[..., None]) & np.isfinite(trace)
+    half = default_window(1 / batch.sample_time) // 2
+    on = (k >= start[..., None]) & (k < stop[..., None]) & np.isfinite(trace) & ((k - half) % 4 == 0)
     weight = np.where(on, np.abs(batch.probe) ** 2, 0.0)
     expected = np.sum(np.nan_to_num(trace) * weight, -1) / weight.sum(-1)
     assert_allclose(result.half_bandwidth, expected, rtol=1e-9)

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit, prange
 
 from .._threads import run_bounds
-from ..sysid.physics import trace_row
+from ..sysid._inverse_trace import trace_row, trace_scratch
 
 __all__ = ["fused_features"]
 
@@ -52,7 +52,7 @@ def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f
                    stride, n_runs):
     """Arrays (batch, 9): w12, w12_late, w12_decay, dw, detuning_step, loaded_q, glitch, spikes, n_trace.
 
-    The traces are evaluated on every ``stride``-th sample (``k % stride == 0``). Waveforms are
+    The traces are evaluated on every ``stride``-th sample (``k = window // 2 + stride i``). Waveforms are
     shared among numba's threads in ``n_runs`` contiguous runs (:mod:`socc._threads`)."""
     batch, n = probe.shape
     out = np.full((batch, 9), np.nan)
@@ -74,6 +74,7 @@ def _features_run(lo, hi, probe, forward, gain, start, stop, ok, sample_time, wi
     tw = np.empty(n)
     td = np.empty(n)
     weight = np.empty(n)
+    blk, grid = trace_scratch(n, window)
     for b in range(lo, hi):
         if not ok[b]:
             continue
@@ -81,7 +82,7 @@ def _features_run(lo, hi, probe, forward, gain, start, stop, ok, sample_time, wi
         for k in range(n):
             tw[k] = np.nan
             td[k] = np.nan
-        trace_row(probe[b], forward[b], sample_time, window, 0.05, gain[b], tw, td, stride)
+        trace_row(probe[b], forward[b], sample_time, window, 0.05, gain[b], tw, td, stride, blk, grid)
         count = 0
         for k in range(n):
             v = probe[b, k]

@@ -251,7 +251,7 @@ def _general_features(batch, method, calibration, scan) -> PulseFeatures:
                                       repaired.astype(float)) > 0)
     # the trace samples are correlated over the estimator's window: every TRACE_STRIDE-th one
     # carries the information (and the compiled path computes only those)
-    strided = (index % TRACE_STRIDE) == 0
+    strided = ((index - window // 2) % TRACE_STRIDE) == 0
     trace_w12 = np.where(strided, trace_w12, np.nan)
     trace_dw = np.where(strided, trace_dw, np.nan)
     weight = np.where(on & clean & np.isfinite(trace_w12), np.abs(batch.probe) ** 2, 0.0)

@@ -67,7 +67,21 @@ def _fit_kernel(probe, forward, sample_time, window, threshold, stride, n_runs):
 
 
 @njit(cache=True)
-def _block_sums(row_p, row_f, bs, n_blocks, blk):
+def block_layout(n_samples, window, stride):
+    """Blocks for windows of ``window`` samples on a grid of step ``stride``: block size ``bs``
+    (the largest dividing both), window and step in blocks, the number of grid points (windows
+    ``[g stride, g stride + window)`` whose difference sample ``g stride + window`` exists) and the
+    number of blocks read (the last one for its first sample only)."""
+    bs = stride
+    while window % bs != 0 or stride % bs != 0:
+        bs -= 1
+    n_grid = (n_samples - 1 - window) // stride + 1 if n_samples > window else 0
+    n_blocks = ((n_grid - 1) * stride + window) // bs + 1 if n_grid > 0 else 0
+    return bs, window // bs, stride // bs, n_grid, n_blocks
+
+
+@njit(cache=True)
+def block_sums(row_p, row_f, bs, n_blocks, blk):
     """Rows 0-3 of ``blk``: sums of Re/Im probe and forward over each block of ``bs`` samples but
     the last (only its first sample is needed, and it may be partial); rows 4-5: each block's
     first probe sample."""
@@ -97,7 +111,9 @@ def _block_sums(row_p, row_f, bs, n_blocks, blk):
 
 
 @njit(cache=True)
-def _window_means(blk, wb, step, n_grid, inv_w, grid):
+def window_means(blk, wb, step, n_grid, inv_w, grid):
+    """Rows 0-3 of ``grid``: window means of Re/Im probe and forward at each grid point, from
+    running sums over the blocks; row 4: ``|probe mean|^2``. Returns its peak."""
     s0 = s1 = s2 = s3 = 0.0
     for i in range(wb):
         s0 += blk[0, i]
@@ -162,13 +178,7 @@ def _normal_sums(blk, grid, wb, step, n_grid, scale, limit, acc):
 
 @njit(cache=True)
 def _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out):
-    n_samples = probe.shape[1]
-    bs = stride
-    while window % bs != 0 or stride % bs != 0:
-        bs -= 1
-    wb, step = window // bs, stride // bs
-    n_grid = (n_samples - 1 - window) // stride + 1 if n_samples > window else 0
-    n_blocks = ((n_grid - 1) * stride + window) // bs + 1 if n_grid > 0 else 0
+    bs, wb, step, n_grid, n_blocks = block_layout(probe.shape[1], window, stride)
     blk = np.empty((6, n_blocks))
     grid = np.empty((5, max(n_grid, 0)))
     acc = np.empty(15)
@@ -179,8 +189,8 @@ def _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out
     for b in range(lo, hi):
         if n_grid < 8:
             continue
-        _block_sums(probe[b], forward[b], bs, n_blocks, blk)
-        peak = _window_means(blk, wb, step, n_grid, inv_w, grid)
+        block_sums(probe[b], forward[b], bs, n_blocks, blk)
+        peak = window_means(blk, wb, step, n_grid, inv_w, grid)
         if not (peak > 0.0 and peak < np.inf):
             continue
         _normal_sums(blk, grid, wb, step, n_grid, scale, threshold * threshold * peak, acc)

@@ -26,13 +26,13 @@ by ``conj(Vbar)`` and taking the real part removes the detuning exactly (the ene
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from numba import njit, prange
 
 from .._threads import run_bounds, runs
 from ._energy_fit import _fit_kernel
+from ._inverse_trace import PEAK_STRIDE, trace_row, trace_scratch
 
 __all__ = ["physics_fit", "inverse_traces", "default_window"]
 
@@ -96,74 +96,13 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
     }
 
 
-@njit(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"})
-def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride):
-    """Fill ``w12[k]``, ``dw[k]`` (rad/s) of one waveform from the inverse cavity equation
-    where the windowed field exceeds ``threshold`` of its peak, on samples ``k % stride == 0``;
-    other samples are left untouched (callers pre-fill NaN)."""
-    n = probe.shape[0]
-    half = window // 2
-    inv_w = 1.0 / window
-    inv_ts = 1.0 / sample_time
-    scale = 1.0 / (window * sample_time)
-    sv = 0j
-    for j in range(window):
-        sv += probe[j]
-    # first pass: peak of the windowed field (squared)
-    s = sv
-    peak2 = 0.0
-    for k in range(half, n - half):
-        a = (s.real * s.real + s.imag * s.imag) * inv_w * inv_w
-        if a > peak2:
-            peak2 = a
-        s += probe[k + half] - probe[k - half]  # k + half <= n - 1 throughout
-    limit2 = threshold * threshold * peak2
-    sf = 0j
-    for j in range(window):
-        sf += forward[j]
-    # running sums as reals: compiled complex products carry NaN/Inf special cases that cost
-    # more than the arithmetic
-    sv_re, sv_im, sf_re, sf_im = sv.real, sv.imag, sf.real, sf.imag
-    g_re, g_im = g.real * inv_w, g.imag * inv_w
-    phase = half % stride  # k % stride without a division per sample
-    for k in range(half, n - half):
-        vb_re, vb_im = sv_re * inv_w, sv_im * inv_w
-        vbar2 = vb_re * vb_re + vb_im * vb_im
-        on_grid = phase == 0
-        phase = phase + 1 if phase + 1 < stride else 0
-        new_v, old_v = probe[k + half], probe[k - half]  # k + half <= n - 1 throughout
-        dv_re, dv_im = new_v.real - old_v.real, new_v.imag - old_v.imag
-        if on_grid and vbar2 > limit2 and peak2 > 0:
-            # x = (D - g Fbar) / Vbar * Ts
-            n_re = dv_re * scale - (g_re * sf_re - g_im * sf_im)
-            n_im = dv_im * scale - (g_re * sf_im + g_im * sf_re)
-            r = sample_time / vbar2
-            a = (n_re * vb_re + n_im * vb_im) * r
-            b = (n_im * vb_re - n_re * vb_im) * r
-            if a * a + b * b < 1e-4:  # log(1 + x) to 1e-9 by its series, no complex log
-                a2, b2 = a * a - b * b, 2.0 * a * b      # x^2
-                a3, b3 = a2 * a - b2 * b, a2 * b + b2 * a  # x^3
-                a4, b4 = a2 * a2 - b2 * b2, 2.0 * a2 * b2  # x^4
-                lam_re = a - 0.5 * a2 + a3 * (1.0 / 3.0) - 0.25 * a4
-                lam_im = b - 0.5 * b2 + b3 * (1.0 / 3.0) - 0.25 * b4
-            else:
-                lam = np.log(complex(1.0 + a, b))
-                lam_re, lam_im = lam.real, lam.imag
-            w12[k] = -lam_re * inv_ts
-            dw[k] = lam_im * inv_ts
-        sv_re += dv_re
-        sv_im += dv_im
-        new_f, old_f = forward[k + half], forward[k - half]
-        sf_re += new_f.real - old_f.real
-        sf_im += new_f.imag - old_f.imag
-
-
 @njit(cache=True, parallel=True)
 def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw, n_runs):
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, probe.shape[0])
+        blk, grid = trace_scratch(probe.shape[1], window)
         for b in range(lo, hi):
-            trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1)
+            trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1, blk, grid)
 
 
 @njit(cache=True, parallel=True)
@@ -190,14 +129,21 @@ def _inverse_summary_kernel(probe, forward, sample_time, window, threshold, gain
 @njit(cache=True)
 def _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop, w12, dw, out,
                          keep):
+    blk, grid = trace_scratch(probe.shape[1], window)
+    half = window // 2
+    # the means take every PEAK_STRIDE-th trace sample (the trace is correlated over the
+    # window): without kept traces only those are computed
+    stride = 1 if keep else PEAK_STRIDE
     for b in range(lo, hi):
         row = b if keep else 0
         w12[row, :] = np.nan
         dw[row, :] = np.nan
-        trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[row], dw[row], 1)
+        trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[row], dw[row], stride, blk, grid)
         s_w = s_x = s_y = l_w = l_x = l_y = 0.0
         begin, end = start[b], stop[b]
-        for k in range(begin, end):
+        first = half + ((max(begin, half) - half + PEAK_STRIDE - 1) // PEAK_STRIDE) * PEAK_STRIDE
+        late = 0.75 * (end - begin)
+        for k in range(first, end, PEAK_STRIDE):
             x = w12[row, k]
             if np.isfinite(x):
                 v = probe[b, k]
@@ -205,7 +151,7 @@ def _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold,
                 s_w += weight
                 s_x += weight * x
                 s_y += weight * dw[row, k]
-                if k + 1 - begin > 0.75 * (end - begin):
+                if k + 1 - begin > late:
                     l_w += weight
                     l_x += weight * x
                     l_y += weight * dw[row, k]
@@ -219,7 +165,9 @@ def inverse_summary(probe, forward, sample_time, drive_gain, start, stop, *, win
                     keep_traces=False):
     """Pulse-level values of the inverse traces: ``|V|^2``-weighted means of ``w12(t)``, ``dw(t)``
     over the RF pulse ``[start, stop)`` and over its last quarter (the noise of the trace
-    scales as ``1/|V|``, so this is the minimum-variance average), in one compiled pass.
+    scales as ``1/|V|``, so this is the minimum-variance average), in one compiled pass. The
+    means take the trace samples ``k = half + 4 i`` (``half = window // 2``): neighbouring
+    samples share all but a few of their window's samples, so the others add no information.
 
     Returns ``(w12, dw, w12_late, dw_late)`` shaped ``probe.shape[:-1]`` and, with
     ``keep_traces``, the traces (else None).

@@ -1,0 +1,104 @@
+"""Compiled kernel of the inverse cavity equation: intra-pulse ``w12(t)``, ``dw(t)`` of one waveform.
+
+The trace at sample ``k`` uses the window ``[k - half, k + half)`` (``half = window // 2``) and
+the difference quotient ``(V[k + half] - V[k - half]) / (window Ts)`` (see
+:mod:`socc.sysid.physics`). Which samples count is decided against the peak of the windowed
+field on the grid ``k = half + 4 g``, whatever the trace stride, so a full trace and a strided
+one select the same samples. That grid is read in blocks (:mod:`socc.sysid._energy_fit`); a
+stride that is a multiple of 4 takes its window means from it too, other strides from running
+sums over every sample.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ._energy_fit import block_layout, block_sums, window_means
+
+PEAK_STRIDE = 4
+
+
+@njit(cache=True)
+def trace_scratch(n_samples, window):
+    """Scratch arrays for :func:`trace_row` on waveforms of ``n_samples`` (allocate once per run)."""
+    _, _, _, n_grid, n_blocks = block_layout(n_samples, window, PEAK_STRIDE)
+    return np.empty((6, max(n_blocks, 1))), np.empty((5, max(n_grid, 1)))
+
+
+@njit(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"})
+def _lambda(n_re, n_im, vb_re, vb_im, vbar2, sample_time):
+    """``log(1 + x)`` of ``x = (n_re + j n_im) / Vbar * Ts`` (the discrete pole times Ts)."""
+    r = sample_time / vbar2
+    a = (n_re * vb_re + n_im * vb_im) * r
+    b = (n_im * vb_re - n_re * vb_im) * r
+    if a * a + b * b < 1e-4:  # log(1 + x) to 1e-9 by its series, no complex log
+        a2, b2 = a * a - b * b, 2.0 * a * b      # x^2
+        a3, b3 = a2 * a - b2 * b, a2 * b + b2 * a  # x^3
+        a4, b4 = a2 * a2 - b2 * b2, 2.0 * a2 * b2  # x^4
+        return a - 0.5 * a2 + a3 * (1.0 / 3.0) - 0.25 * a4, b - 0.5 * b2 + b3 * (1.0 / 3.0) - 0.25 * b4
+    lam = np.log(complex(1.0 + a, b))
+    return lam.real, lam.imag
+
+
+@njit(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"})
+def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride, blk, grid):
+    """Fill ``w12[k]``, ``dw[k]`` (rad/s) of one waveform on the samples ``k = half + stride i``
+    whose windowed field exceeds ``threshold`` of its peak; other samples are left untouched
+    (callers pre-fill NaN). ``blk``, ``grid``: scratch from :func:`trace_scratch`."""
+    n = probe.shape[0]
+    half = window // 2
+    bs, wb, step, n_grid, n_blocks = block_layout(n, window, PEAK_STRIDE)
+    if n_grid < 1:
+        return
+    inv_w = 1.0 / window
+    block_sums(probe, forward, bs, n_blocks, blk)
+    peak2 = window_means(blk, wb, step, n_grid, inv_w, grid)
+    if not peak2 > 0:
+        return
+    limit2 = threshold * threshold * peak2
+    inv_ts = 1.0 / sample_time
+    scale = 1.0 / (window * sample_time)
+    g_re, g_im = g.real, g.imag
+    if stride % PEAK_STRIDE == 0:
+        for gi in range(0, n_grid, stride // PEAK_STRIDE):
+            vbar2 = grid[4, gi]
+            if vbar2 > limit2:
+                vb_re, vb_im, fb_re, fb_im = grid[0, gi], grid[1, gi], grid[2, gi], grid[3, gi]
+                i = gi * step
+                # D - g Fbar
+                n_re = (blk[4, i + wb] - blk[4, i]) * scale - (g_re * fb_re - g_im * fb_im)
+                n_im = (blk[5, i + wb] - blk[5, i]) * scale - (g_re * fb_im + g_im * fb_re)
+                lam_re, lam_im = _lambda(n_re, n_im, vb_re, vb_im, vbar2, sample_time)
+                k = half + PEAK_STRIDE * gi
+                w12[k] = -lam_re * inv_ts
+                dw[k] = lam_im * inv_ts
+        return
+    # running sums over every sample (reals: compiled complex products carry NaN/Inf special
+    # cases that cost more than the arithmetic)
+    sv_re = sv_im = sf_re = sf_im = 0.0
+    for j in range(window):
+        sv_re += probe[j].real
+        sv_im += probe[j].imag
+        sf_re += forward[j].real
+        sf_im += forward[j].imag
+    g_re, g_im = g_re * inv_w, g_im * inv_w
+    phase = 0  # (k - half) % stride without a division per sample
+    for k in range(half, n - half):
+        new_v, old_v = probe[k + half], probe[k - half]  # k + half <= n - 1 throughout
+        dv_re, dv_im = new_v.real - old_v.real, new_v.imag - old_v.imag
+        if phase == 0:
+            vb_re, vb_im = sv_re * inv_w, sv_im * inv_w
+            vbar2 = vb_re * vb_re + vb_im * vb_im
+            if vbar2 > limit2:
+                n_re = dv_re * scale - (g_re * sf_re - g_im * sf_im)
+                n_im = dv_im * scale - (g_re * sf_im + g_im * sf_re)
+                lam_re, lam_im = _lambda(n_re, n_im, vb_re, vb_im, vbar2, sample_time)
+                w12[k] = -lam_re * inv_ts
+                dw[k] = lam_im * inv_ts
+        phase = phase + 1 if phase + 1 < stride else 0
+        sv_re += dv_re
+        sv_im += dv_im
+        new_f, old_f = forward[k + half], forward[k - half]
+        sf_re += new_f.real - old_f.real
+        sf_im += new_f.imag - old_f.imag
