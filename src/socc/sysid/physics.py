@@ -26,7 +26,6 @@ by ``conj(Vbar)`` and taking the real part removes the detuning exactly (the ene
 
 from __future__ import annotations
 
-
 import numpy as np
 from numba import njit, prange
 
