@@ -90,21 +90,26 @@ def test_dominant_subspace_resolves_a_weak_second_direction(rng):
 
 
 @pytest.mark.parametrize("n_samples", [1820, 1819, 7])
-def test_pulse_scan_matches_a_plain_numpy_reading(n_samples, rng):
+@pytest.mark.parametrize("dtype", [np.complex128, np.complex64])
+def test_pulse_scan_matches_a_plain_numpy_reading(n_samples, dtype, rng):
     from socc.sysid.pulse_status import scan_pulses
 
-    probe = rng.normal(size=(6, n_samples)) + 1j * rng.normal(size=(6, n_samples))
-    forward = rng.normal(size=(6, n_samples)) + 1j * rng.normal(size=(6, n_samples))
+    probe = rng.normal(size=(7, n_samples)) + 1j * rng.normal(size=(7, n_samples))
+    forward = rng.normal(size=(7, n_samples)) + 1j * rng.normal(size=(7, n_samples))
     probe[1, 3] = np.nan
     top = probe[2].real.max() + 1.0
     probe[2, 2:6] = top + 1j * probe[2, 2:6].imag       # four samples stuck at the extreme
     probe[3, 2:5] = (probe[3].real.max() + 1.0) + 1j * probe[3, 2:5].imag  # three: not a clip
+    probe[4, 1:5] = probe[4, 1:5].real + 1j * (probe[4].imag.min() - 0.5)  # stuck at the negative end
+    probe, forward = probe.astype(dtype), forward.astype(dtype)
     finite, clipped, peak_v, peak_f, start, stop = scan_pulses(probe, forward)
-    assert finite.tolist() == [True, False, True, True, True, True]
-    assert clipped.tolist() == [False, False, n_samples >= 6, False, False, False]
+    assert finite.tolist() == [True, False, True, True, True, True, True]
+    assert clipped.tolist() == [False, False, n_samples >= 6, False, n_samples >= 5, False, False]
     ok = finite
-    assert_allclose(peak_v[ok], np.abs(probe[ok]).max(-1))
-    assert_allclose(peak_f[ok], np.abs(forward[ok]).max(-1))
+    wide = lambda x: x.astype(np.complex128)
+    rtol = 1e-15 if dtype == np.complex128 else 1e-6  # single-precision data: single-precision powers
+    assert_allclose(peak_v[ok], np.abs(wide(probe[ok])).max(-1), rtol=rtol)
+    assert_allclose(peak_f[ok], np.abs(wide(forward[ok])).max(-1), rtol=rtol)
 
 
 @pytest.mark.parametrize("method", ["physics", "inverse", "subspace"])

@@ -22,46 +22,69 @@ __all__ = ["pulse_status", "scan_pulses", "STATUS_OK", "STATUS_NO_RF", "STATUS_I
 STATUS_OK, STATUS_NO_RF, STATUS_INVALID = "ok", "no-rf", "invalid"
 
 
-@njit(cache=True, fastmath=True)
-def _extremes(probe, power_f, n):
-    """max |V|^2, max |F|^2, extremes of Re V and Im V, max |d|F|^2| (finite data only).
+@njit(cache=True)
+def _max_bits(x):
+    """Largest of the non-negative finite float64 ``x`` through their bit patterns, which order
+    alike: compiled integer max reductions vectorise, float ones do not."""
+    bits = x.view(np.int64)
+    m = np.int64(0)
+    for k in range(x.shape[0]):
+        m = max(m, bits[k])
+    out = np.empty(1, np.int64)
+    out[0] = m
+    return out.view(np.float64)[0]
 
-    Two interleaved sets of accumulators: compiled max/min reductions do not vectorise, and
-    one set is bound by the latency of its dependency chain."""
-    pv0 = pv1 = pf0 = pf1 = rise0 = rise1 = 0.0
-    hr0 = hr1 = hi0 = hi1 = -np.inf
-    lr0 = lr1 = li0 = li1 = np.inf
-    half = n // 2
-    for j in range(half):
-        v = probe[2 * j]
-        w = probe[2 * j + 1]
-        pv0 = max(pv0, v.real * v.real + v.imag * v.imag)
-        pv1 = max(pv1, w.real * w.real + w.imag * w.imag)
-        hr0 = max(hr0, v.real)
-        hr1 = max(hr1, w.real)
-        lr0 = min(lr0, v.real)
-        lr1 = min(lr1, w.real)
-        hi0 = max(hi0, v.imag)
-        hi1 = max(hi1, w.imag)
-        li0 = min(li0, v.imag)
-        li1 = min(li1, w.imag)
-        pf0 = max(pf0, power_f[2 * j])
-        pf1 = max(pf1, power_f[2 * j + 1])
-    if n % 2:
-        v = probe[n - 1]
-        pv0 = max(pv0, v.real * v.real + v.imag * v.imag)
-        hr0 = max(hr0, v.real)
-        lr0 = min(lr0, v.real)
-        hi0 = max(hi0, v.imag)
-        li0 = min(li0, v.imag)
-        pf0 = max(pf0, power_f[n - 1])
-    for k in range(1, n - 1, 2):
-        rise0 = max(rise0, abs(power_f[k] - power_f[k - 1]))
-        rise1 = max(rise1, abs(power_f[k + 1] - power_f[k]))
-    if n % 2 == 0 and n >= 2:
-        rise0 = max(rise0, abs(power_f[n - 1] - power_f[n - 2]))
-    return (max(pv0, pv1), max(pf0, pf1), max(hr0, hr1), min(lr0, lr1), max(hi0, hi1), min(li0, li1),
-            max(rise0, rise1))
+
+@njit(cache=True)
+def _part_extremes(bits, n, flip, shift):
+    """Keys of the max and min of the even and odd entries of ``bits`` (an integer view of
+    interleaved floats): the bit pattern, all but the sign bit flipped for negative numbers,
+    orders like the float (integer min/max reductions vectorise, float ones do not)."""
+    hr = hi = np.int64(-(2 ** 62)) * 2
+    lr = li = -(hr + 1)
+    for k in range(n):
+        a = np.int64(bits[2 * k])
+        b = np.int64(bits[2 * k + 1])
+        ka = a ^ ((a >> shift) & flip)
+        kb = b ^ ((b >> shift) & flip)
+        hr = max(hr, ka)
+        lr = min(lr, ka)
+        hi = max(hi, kb)
+        li = min(li, kb)
+    return hr, lr, hi, li
+
+
+@njit(cache=True)
+def _from_key(key, wide):
+    """The float of a key of :func:`_part_extremes` (float64 if ``wide``, else float32)."""
+    if wide:
+        out = np.empty(1, np.int64)
+        out[0] = key ^ ((key >> 63) & np.int64(0x7FFFFFFFFFFFFFFF))
+        return out.view(np.float64)[0]
+    small = np.empty(1, np.int32)
+    small[0] = np.int32(key ^ ((key >> 63) & np.int64(0x7FFFFFFF)))
+    return np.float64(small.view(np.float32)[0])
+
+
+@njit(cache=True)
+def _extremes(probe, power_f, scratch, n):
+    """max |V|^2, max |F|^2, extremes of Re V and Im V, max |d|F|^2| (finite data only)."""
+    wide = probe.itemsize == 16
+    if wide:
+        keys = _part_extremes(probe.view(np.float64).view(np.int64), n, np.int64(0x7FFFFFFFFFFFFFFF), 63)
+    else:
+        keys = _part_extremes(probe.view(np.float32).view(np.int32), n, np.int64(0x7FFFFFFF), 63)
+    for k in range(n):
+        v = probe[k]
+        scratch[k] = v.real * v.real + v.imag * v.imag
+    pv = _max_bits(scratch[:n])
+    pf = _max_bits(power_f[:n])
+    scratch[0] = 0.0
+    for k in range(1, n):
+        scratch[k] = abs(power_f[k] - power_f[k - 1])
+    rise = _max_bits(scratch[:n])
+    return (pv, pf, _from_key(keys[0], wide), _from_key(keys[1], wide), _from_key(keys[2], wide),
+            _from_key(keys[3], wide), rise)
 
 
 @njit(cache=True)
@@ -104,17 +127,18 @@ def _scan(probe, forward, clip_run, n_runs):
     start = np.zeros(batch, np.int64)
     stop = np.full(batch, n, np.int64)
     if n_runs == 1:  # no thread launch
-        _scan_run(0, batch, probe, forward, clip_run, np.empty(n), finite, clipped, peak_v, peak_f, start, stop)
+        _scan_run(0, batch, probe, forward, clip_run, np.empty(n), np.empty(n), finite, clipped, peak_v, peak_f, start,
+                  stop)
         return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, batch)
-        power_f = np.empty(n)
-        _scan_run(lo, hi, probe, forward, clip_run, power_f, finite, clipped, peak_v, peak_f, start, stop)
+        _scan_run(lo, hi, probe, forward, clip_run, np.empty(n), np.empty(n), finite, clipped, peak_v, peak_f, start,
+                  stop)
     return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
 
 
 @njit(cache=True, fastmath={"reassoc", "contract"})
-def _scan_run(lo, hi, probe, forward, clip_run, power_f, finite, clipped, peak_v, peak_f, start, stop):
+def _scan_run(lo, hi, probe, forward, clip_run, power_f, scratch, finite, clipped, peak_v, peak_f, start, stop):
     n = probe.shape[1]
     for b in range(lo, hi):
         v_row = probe[b]
@@ -128,22 +152,25 @@ def _scan_run(lo, hi, probe, forward, clip_run, power_f, finite, clipped, peak_v
         if not (check - check == 0.0):  # a NaN or Inf somewhere (the sum carries it)
             finite[b] = False
             continue
-        pv, pf, hi_re, lo_re, hi_im, lo_im, rise = _extremes(v_row, power_f, n)
+        pv, pf, hi_re, lo_re, hi_im, lo_im, rise = _extremes(v_row, power_f, scratch, n)
         peak_v[b] = pv
         peak_f[b] = pf
         # runs at the extremes (ADC saturation)
         clipped[b] = _clipped(v_row, hi_re, lo_re, hi_im, lo_im, clip_run)
         # RF window: the first strong rise and the last strong fall of |F| (a fill/flattop
         # step is a fall too, but not the last one)
+        # (|F| steps; (a - b)^2 <= |a^2 - b^2| for a, b >= 0, so a power step of at most big^2
+        # cannot hide an amplitude step above big: the square roots are taken only past that)
         big = 0.3 * np.sqrt(rise)
+        big2 = big * big
         first = -1
         for k in range(1, n):
-            if np.sqrt(power_f[k]) - np.sqrt(power_f[k - 1]) > big:
+            if power_f[k] - power_f[k - 1] > big2 and np.sqrt(power_f[k]) - np.sqrt(power_f[k - 1]) > big:
                 first = k
                 break
         last = -1
         for k in range(n - 1, 0, -1):
-            if np.sqrt(power_f[k - 1]) - np.sqrt(power_f[k]) > big:
+            if power_f[k - 1] - power_f[k] > big2 and np.sqrt(power_f[k - 1]) - np.sqrt(power_f[k]) > big:
                 last = k
                 break
         start[b] = 0 if (first < 0 or power_f[0] > 0.09 * pf) else first
