@@ -53,10 +53,12 @@ def test_one_bad_pulse_never_fails_the_batch(rng):
     y[1, 0, 50] = np.nan
     u[2] = 0.0
     y[2] = 0.0  # RF off: no excitation
-    model = moesp(u, y, order=2, block_rows=5)
-    assert model.valid.tolist() == [True, False, False, True]
-    assert np.all(np.isnan(model.eigenvalues()[[1, 2]]))
-    assert np.all(np.isfinite(model.eigenvalues()[[0, 3]]))
+    for method in (moesp, n4sid):
+        model = method(u, y, order=2, block_rows=5)
+        assert model.valid.tolist() == [True, False, False, True]
+        assert np.all(np.isnan(model.eigenvalues()[[1, 2]]))
+        assert np.all(np.isfinite(model.eigenvalues()[[0, 3]]))
+        assert np.all(np.isnan(model.B[[1, 2]])) and np.all(np.isfinite(model.B[[0, 3]]))
 
 
 def test_single_bad_data_set_raises_a_clear_error(rng):
@@ -66,6 +68,9 @@ def test_single_bad_data_set_raises_a_clear_error(rng):
         moesp(u[0], y[0], order=2, block_rows=5)
     with pytest.raises(IdentificationError, match="rank-deficient"):
         moesp(np.zeros((2, 200)), np.zeros((2, 200)), order=2, block_rows=5)
+    u, y, _ = _cavity_like(rng, 1)
+    with pytest.raises(IdentificationError, match="overflow"):
+        moesp(1e200 * u[0], y[0], order=2, block_rows=5)
 
 
 @pytest.mark.parametrize("kwargs, text", [

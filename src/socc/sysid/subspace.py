@@ -177,19 +177,21 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
                                   all_singular_values)
     valid = results.pop("valid")
     finite = results.pop("finite")
+    overflow = results.pop("overflow")
     for key, value in results.items():
         results[key] = value.reshape(batch_shape + value.shape[1:])
     valid = valid.reshape(batch_shape)
     if batch_shape == () and not valid:
-        reason = "non-finite samples" if not finite[0] else "rank-deficient data (no excitation?)"
+        reason = ("non-finite samples" if not finite[0] else
+                  "samples so large that their products overflow" if overflow[0] else
+                  "rank-deficient data (no excitation?)")
         raise IdentificationError(f"cannot identify a model from these data: {reason}")
     return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
 
 
-def _moesp_observability(u, y, layout, s, m, l, n, natural_gram, all_singular_values=True):
+def _moesp_observability(u, y, first, layout, s, m, l, n, natural_gram, all_singular_values=True):
     """Compiled MOESP to gamma, A, C and the singular values (:mod:`._moesp_kernel`)."""
     batch, ls = u.shape[0], l * s
-    first = first_block_row(u, y, 2 * s)
     columns = u.shape[-1] - 2 * s + 1
     gamma = np.full((batch, ls, n), np.nan)
     A = np.full((batch, n, n), np.nan)
@@ -204,10 +206,10 @@ def _moesp_observability(u, y, layout, s, m, l, n, natural_gram, all_singular_va
     return gamma, A, C, singular_values, valid, gram
 
 
-def _n4sid_observability(u, y, layout, s, m, l, n):
+def _n4sid_observability(u, y, first, layout, s, m, l, n):
     """N4SID: the oblique projection's SVD through the Gram matrix (numpy, batched)."""
     ls, ms = l * s, m * s
-    gram = hankel_gram(u, y, 2 * s)
+    gram = hankel_gram(u, y, 2 * s, first=first)
     permuted = gram[:, layout.permuted[:, None], layout.permuted[None, :]]
     output_scale = np.sqrt(np.abs(np.einsum("bii->b", _sub(gram, layout.yf, layout.yf))))
     _, valid = upper_cholesky(permuted, 2 * ms, overwrite=True)
@@ -226,22 +228,27 @@ def _n4sid_observability(u, y, layout, s, m, l, n):
 def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices, all_singular_values=True):
     batch, m, n_samples = u.shape
     l, s, n = y.shape[1], int(block_rows), int(order)
-    finite = finite_pulses(u, y)
-    if not finite.all():  # zeros in place of non-finite pulses: no NaN reaches LAPACK (masked below)
-        u, y = np.where(finite[:, None, None], u, 0.0), np.where(finite[:, None, None], y, 0.0)
+    # a NaN or Inf sample reaches the zero-lag products, so they flag the pulses to check
+    first = first_block_row(u, y, 2 * s)
+    products_ok = np.isfinite(first).all(axis=(1, 2, 3))
+    finite = products_ok.copy()
+    if not products_ok.all():  # zeros in place of such pulses: no NaN reaches LAPACK (masked below)
+        finite[~products_ok] = finite_pulses(u[~products_ok], y[~products_ok])  # else: overflow
+        u, y = np.where(products_ok[:, None, None], u, 0.0), np.where(products_ok[:, None, None], y, 0.0)
+        first = np.where(products_ok[:, None, None, None], first, 0.0)
     layout = _Layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
     if method == "moesp":
         gamma, A, C, singular_values, valid, gram = _moesp_observability(
-            u, y, layout, s, m, l, n, input_matrices, all_singular_values)
-        valid &= finite
+            u, y, first, layout, s, m, l, n, input_matrices, all_singular_values)
+        valid &= products_ok
         # invalid entries get a harmless finite basis for the batched steps below (and NaN at the end)
         gamma[~valid] = np.eye(l * s, n)
         A[~valid] = 0.0
         C[~valid] = gamma[~valid][:, :l]
     else:
-        gamma, A, C, singular_values, valid, gram = _n4sid_observability(u, y, layout, s, m, l, n)
-        valid &= finite
+        gamma, A, C, singular_values, valid, gram = _n4sid_observability(u, y, first, layout, s, m, l, n)
+        valid &= products_ok
     nan = lambda *shape: np.full((batch,) + shape, np.nan)
     if input_matrices:
         B, D, noise = _input_and_noise(gram, layout, gamma, A, C, m, l, n_columns, covariances)
@@ -261,6 +268,7 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
         value[~valid] = np.nan
     results["valid"] = valid
     results["finite"] = finite
+    results["overflow"] = finite & ~products_ok
     return results
 
 
