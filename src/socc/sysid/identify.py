@@ -276,14 +276,26 @@ def _block_means_runs(x, start, q, n_blocks, out, n_runs):
 @njit(cache=True)
 def _block_means(lo, hi, x, start, q, n_blocks, out):
     inv = 1.0 / q
+    q4 = q // 4 * 4
     for b in range(lo, hi):
         for j in range(n_blocks):
-            re = 0.0
-            im = 0.0
-            for k in range(start + j * q, start + (j + 1) * q):
-                re += x[b, k].real
-                im += x[b, k].imag
-            out[b, j] = complex(re * inv, im * inv)
+            # four partial sums: one chain of q additions is bound by their latency
+            r0 = r1 = r2 = r3 = i0 = i1 = i2 = i3 = 0.0
+            first = start + j * q
+            for k in range(first, first + q4, 4):
+                v0, v1, v2, v3 = x[b, k], x[b, k + 1], x[b, k + 2], x[b, k + 3]
+                r0 += v0.real
+                r1 += v1.real
+                r2 += v2.real
+                r3 += v3.real
+                i0 += v0.imag
+                i1 += v1.imag
+                i2 += v2.imag
+                i3 += v3.imag
+            for k in range(first + q4, first + q):
+                r0 += x[b, k].real
+                i0 += x[b, k].imag
+            out[b, j] = complex(((r0 + r1) + (r2 + r3)) * inv, ((i0 + i1) + (i2 + i3)) * inv)
 
 
 def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits=True):
