@@ -65,6 +65,23 @@ def test_detuning_swing_does_not_bias_physics_and_inverse(lorentz_batch):
         assert np.max(np.abs(error)) < 0.5, method
 
 
+def test_noise_free_swing_leaves_only_the_window_bias():
+    """The trapezoidal window equation keeps the drive gain constant while the detuning moves;
+    the plain form was biased by up to 0.25 Hz here. What is left grows with the window^2."""
+    rng = np.random.default_rng(5)
+    config = StationConfig.tesla(16, rng, quench_limit=np.full(16, 45.0), piezo_efficiency=0.0,
+                                 tuner_offset_hz=100.0, probe_noise=0.0, forward_noise=0.0)
+    station = Station(config, rng)
+    records = [station.step(np.full(16, 20.0)) for _ in range(5)][3:]
+    truth = np.stack([r.half_bandwidth_hz for r in records])
+    batch = records_to_batch(records, config)
+    for method in ("physics", "inverse"):
+        error = identify(batch, method, fits=False).half_bandwidth / (2 * np.pi) - truth
+        assert np.max(np.abs(error)) < 0.06, method
+        short = identify(batch, method, fits=False, window=16).half_bandwidth / (2 * np.pi) - truth
+        assert np.max(np.abs(short)) < 0.3 * np.max(np.abs(error)), method
+
+
 def test_constant_coefficient_models_are_biased_by_the_same_pulses(lorentz_batch):
     batch, truth = lorentz_batch
     physics = np.abs(np.mean(identify(batch, "physics").half_bandwidth / (2 * np.pi) - truth))

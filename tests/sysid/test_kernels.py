@@ -170,10 +170,11 @@ def _energy_fit_reference(probe, forward, ts, window, threshold, stride):
     d = (probe[starts + window] - probe[starts]) / (window * ts)
     a = np.abs(vbar) ** 2
     keep = a > threshold ** 2 * a.max()
-    cvf, cvd = np.conj(vbar[keep]) * fbar[keep], np.conj(vbar[keep]) * d[keep]
-    x = np.stack([-a[keep], cvf.real, -cvf.imag], axis=1)
+    mid = (vbar + d * ts / 2)[keep]  # the mean of the step midpoints
+    cvf, cvd = np.conj(mid) * fbar[keep], np.conj(mid) * d[keep]
+    x = np.stack([-np.abs(mid) ** 2, cvf.real, -cvf.imag], axis=1)
     sol = np.linalg.solve(x.T @ x, x.T @ cvd.real)
-    dw = (cvd.imag.sum() - ((sol[1] + 1j * sol[2]) * cvf.sum()).imag) / a[keep].sum()
+    dw = (cvd.imag.sum() - ((sol[1] + 1j * sol[2]) * cvf.sum()).imag) / np.sum(np.abs(mid) ** 2)
     return sol, dw, keep.sum()
 
 

@@ -139,19 +139,22 @@ def window_means(blk, wb, step, n_grid, inv_w, grid):
 
 
 @njit(cache=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
-def _normal_sums(blk, grid, wb, step, n_grid, scale, limit, acc):
+def _normal_sums(blk, grid, wb, step, n_grid, scale, half_step, limit, acc):
+    """Normal equations of ``Re(Vm* D) = -w12 |Vm|^2 + Re(g Vm* Fbar)`` over the grid points
+    whose ``|Vbar|^2`` exceeds ``limit``, with the midpoint mean ``Vm = Vbar + D Ts / 2``
+    (``half_step = Ts / 2``), into ``acc``."""
     s00 = s01 = s02 = s11 = s12 = s22 = 0.0
     t0 = t1 = t2 = 0.0
     s_imd = s_vf_re = s_vf_im = s_vv = s_yy = used = 0.0
     for g in range(n_grid):
-        a = grid[4, g]
-        m = 1.0 if a > limit else 0.0
-        v_re, v_im = grid[0, g] * m, grid[1, g] * m
+        m = 1.0 if grid[4, g] > limit else 0.0
         f_re, f_im = grid[2, g], grid[3, g]
         i = g * step
         d_re = (blk[4, i + wb] - blk[4, i]) * scale
         d_im = (blk[5, i + wb] - blk[5, i]) * scale
-        am = a * m
+        v_re = (grid[0, g] + d_re * half_step) * m
+        v_im = (grid[1, g] + d_im * half_step) * m
+        am = v_re * v_re + v_im * v_im
         cvf_re = v_re * f_re + v_im * f_im
         cvf_im = v_re * f_im - v_im * f_re
         cvd_re = v_re * d_re + v_im * d_im
@@ -193,7 +196,7 @@ def _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out
         peak = window_means(blk, wb, step, n_grid, inv_w, grid)
         if not (peak > 0.0 and peak < np.inf):
             continue
-        _normal_sums(blk, grid, wb, step, n_grid, scale, threshold * threshold * peak, acc)
+        _normal_sums(blk, grid, wb, step, n_grid, scale, 0.5 * sample_time, threshold * threshold * peak, acc)
         used = acc[14]
         if used < 8:
             continue

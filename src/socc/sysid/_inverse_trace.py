@@ -27,18 +27,16 @@ def trace_scratch(n_samples, window):
 
 
 @njit(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"})
-def _lambda(n_re, n_im, vb_re, vb_im, vbar2, sample_time):
-    """``log(1 + x)`` of ``x = (n_re + j n_im) / Vbar * Ts`` (the discrete pole times Ts)."""
-    r = sample_time / vbar2
-    a = (n_re * vb_re + n_im * vb_im) * r
-    b = (n_im * vb_re - n_re * vb_im) * r
-    if a * a + b * b < 1e-4:  # log(1 + x) to 1e-9 by its series, no complex log
-        a2, b2 = a * a - b * b, 2.0 * a * b      # x^2
-        a3, b3 = a2 * a - b2 * b, a2 * b + b2 * a  # x^3
-        a4, b4 = a2 * a2 - b2 * b2, 2.0 * a2 * b2  # x^4
-        return a - 0.5 * a2 + a3 * (1.0 / 3.0) - 0.25 * a4, b - 0.5 * b2 + b3 * (1.0 / 3.0) - 0.25 * b4
-    lam = np.log(complex(1.0 + a, b))
-    return lam.real, lam.imag
+def _pole(n_re, n_im, vm_re, vm_im, sample_time):
+    """``lambda`` (rad/s) from ``p = (D - g Fbar) / Vm``, ``Vm`` the midpoint window mean:
+    ``p = (2/Ts) tanh(lambda Ts/2)``, so ``lambda = p (1 + (p Ts)^2 / 12)`` to 1e-13 relative."""
+    r = 1.0 / (vm_re * vm_re + vm_im * vm_im)
+    p_re = (n_re * vm_re + n_im * vm_im) * r
+    p_im = (n_im * vm_re - n_re * vm_im) * r
+    c = sample_time * sample_time / 12.0
+    q_re = 1.0 + (p_re * p_re - p_im * p_im) * c
+    q_im = 2.0 * p_re * p_im * c
+    return p_re * q_re - p_im * q_im, p_re * q_im + p_im * q_re
 
 
 @njit(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"})
@@ -57,22 +55,24 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
     if not peak2 > 0:
         return
     limit2 = threshold * threshold * peak2
-    inv_ts = 1.0 / sample_time
     scale = 1.0 / (window * sample_time)
+    half_w = 0.5 / window  # D Ts / 2 = (V[k + half] - V[k - half]) / (2 window)
     g_re, g_im = g.real, g.imag
     if stride % PEAK_STRIDE == 0:
         for gi in range(0, n_grid, stride // PEAK_STRIDE):
             vbar2 = grid[4, gi]
             if vbar2 > limit2:
-                vb_re, vb_im, fb_re, fb_im = grid[0, gi], grid[1, gi], grid[2, gi], grid[3, gi]
+                fb_re, fb_im = grid[2, gi], grid[3, gi]
                 i = gi * step
-                # D - g Fbar
-                n_re = (blk[4, i + wb] - blk[4, i]) * scale - (g_re * fb_re - g_im * fb_im)
-                n_im = (blk[5, i + wb] - blk[5, i]) * scale - (g_re * fb_im + g_im * fb_re)
-                lam_re, lam_im = _lambda(n_re, n_im, vb_re, vb_im, vbar2, sample_time)
+                dv_re, dv_im = blk[4, i + wb] - blk[4, i], blk[5, i + wb] - blk[5, i]
+                # D - g Fbar, and the midpoint mean Vbar + D Ts / 2
+                n_re = dv_re * scale - (g_re * fb_re - g_im * fb_im)
+                n_im = dv_im * scale - (g_re * fb_im + g_im * fb_re)
+                lam_re, lam_im = _pole(n_re, n_im, grid[0, gi] + dv_re * half_w, grid[1, gi] + dv_im * half_w,
+                                       sample_time)
                 k = half + PEAK_STRIDE * gi
-                w12[k] = -lam_re * inv_ts
-                dw[k] = lam_im * inv_ts
+                w12[k] = -lam_re
+                dw[k] = lam_im
         return
     # running sums over every sample (reals: compiled complex products carry NaN/Inf special
     # cases that cost more than the arithmetic)
@@ -93,9 +93,9 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
             if vbar2 > limit2:
                 n_re = dv_re * scale - (g_re * sf_re - g_im * sf_im)
                 n_im = dv_im * scale - (g_re * sf_im + g_im * sf_re)
-                lam_re, lam_im = _lambda(n_re, n_im, vb_re, vb_im, vbar2, sample_time)
-                w12[k] = -lam_re * inv_ts
-                dw[k] = lam_im * inv_ts
+                lam_re, lam_im = _pole(n_re, n_im, vb_re + dv_re * half_w, vb_im + dv_im * half_w, sample_time)
+                w12[k] = -lam_re
+                dw[k] = lam_im
         phase = phase + 1 if phase + 1 < stride else 0
         sv_re += dv_re
         sv_im += dv_im

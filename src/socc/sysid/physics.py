@@ -2,20 +2,29 @@
 
 Both rest on the cavity equation ``dV/dt = (-w12 + j dw) V + g F`` (``g = 2 w12ext`` for
 calibrated signals; socc estimates it, complex, so a forward-calibration error does not bias
-``w12``). Over a window of ``W`` samples centred at ``k`` the equation integrates exactly (for
-constant coefficients and zero-order-hold signals) to
+``w12``). Sample by sample, the exact zero-order-hold step ``V[j+1] = exp(lambda Ts) V[j] +
+(exp(lambda Ts) - 1)/lambda g F[j]`` is the trapezoidal relation
+``V[j+1] - V[j] = Ts lambda (V[j] + V[j+1])/2 + Ts g F[j]`` up to ``(lambda Ts)^2 / 12`` relative,
+with a constant ``g`` even when ``lambda`` changes from sample to sample (the pole it gives,
+``(2/Ts) tanh(lambda Ts/2)``, is mapped back exactly; the plain form
+``V[j+1] - V[j] = (exp(lambda Ts) - 1) V[j] + ...`` has a drive gain that moves with the detuning,
+which biased ``w12`` by 0.1-0.25 Hz under a 400 Hz Lorentz-force swing). Summed over a window
+of ``W`` samples centred at ``k``::
 
-    D[k] = (V[k+h] - V[k-h]) / (W Ts) = lambda_d Vbar[k] + g_d Fbar[k],
+    D[k] = (V[k+h] - V[k-h]) / (W Ts) = lambda Vm[k] + g Fbar[k],   Vm = Vbar + D Ts / 2,
 
-with the window means ``Vbar``, ``Fbar`` and ``lambda_d = (exp(lambda Ts) - 1)/Ts``. Multiplying
-by ``conj(Vbar)`` and taking the real part removes the detuning exactly (the energy balance
+with the window means ``Vbar``, ``Fbar`` (``Vm`` is the mean of the step midpoints). Multiplying
+by ``conj(Vm)`` and taking the real part removes the detuning exactly (the energy balance
 ``d|V|^2/dt / 2 = -w12 |V|^2 + Re(g V* F)``)::
 
-    Re(Vbar* D) = -w12_d |Vbar|^2 + Re(g_d) Re(Vbar* Fbar) - Im(g_d) Im(Vbar* Fbar).
+    Re(Vm* D) = -w12 |Vm|^2 + Re(g) Re(Vm* Fbar) - Im(g) Im(Vm* Fbar).
+
+What is left of a fast detuning change is the variation of ``lambda`` within the window, a bias
+that grows with ``W^2`` (0.03 Hz at 32 us for a 400 Hz swing, noise-free).
 
 * ``physics``: least squares of this real equation over the pulse (fill, flattop and decay,
   where ``|Vbar|`` exceeds 5 % of its peak) for ``w12``, ``Re g``, ``Im g``; the detuning
-  follows from the imaginary part, ``Im(Vbar* (D - g Fbar)) = dw |Vbar|^2``. Because the
+  follows from the imaginary part, ``Im(Vm* (D - g Fbar)) = dw |Vm|^2``. Because the
   detuning drops out, a Lorentz-force swing of hundreds of Hz within the pulse does not bias
   ``w12``. The window averages the probe noise (the noise bias of ``|Vbar|^2`` is
   ``sigma^2 / W``, below 1e-7 relative), so no instrument is needed.
@@ -41,17 +50,10 @@ def default_window(sample_rate_hz: float) -> int:
 
     Shorter windows follow a fast Lorentz-force detuning better (the residual bias grows
     with the square of the window); longer ones average more noise. 32 us keeps the bias
-    near 0.15 Hz for a 400 Hz swing and the spread below 0.2 Hz at 1e-3 noise.
+    near 0.03 Hz for a 400 Hz swing (16 us: 0.007 Hz, 64 us: 0.1 Hz; noise-free pulses) and
+    the spread below 0.2 Hz at 1e-3 noise.
     """
     return max(4, 2 * int(round(16e-6 * sample_rate_hz)))
-
-
-def _to_continuous(w12_d, dw_d, sample_time):
-    """Map the window-difference coefficient ``lambda_d`` to continuous time (rad/s)."""
-    lam_d = -w12_d + 1j * dw_d
-    with np.errstate(invalid="ignore", divide="ignore"):
-        lam = np.log1p(lam_d * sample_time) / sample_time
-    return -lam.real, lam.imag
 
 
 def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, stride=None):
@@ -85,7 +87,10 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
     f = np.ascontiguousarray(forward.reshape(-1, forward.shape[-1]), dtype=dtype)
     stride = max(1, window // 8) if stride is None else max(1, int(stride))
     raw = _fit_kernel(p, f, float(sample_time), window, float(threshold), stride, runs(p.shape[0]))
-    w12, dw = _to_continuous(raw[:, 0], raw[:, 3], sample_time)
+    # the trapezoidal pole is (2/Ts) tanh(lambda Ts / 2): exact for constant coefficients
+    with np.errstate(invalid="ignore"):
+        lam = np.arctanh((-raw[:, 0] + 1j * raw[:, 3]) * (0.5 * sample_time)) * (2.0 / sample_time)
+    w12, dw = -lam.real, lam.imag
     return {
         "half_bandwidth": w12.reshape(shape),
         "detuning": dw.reshape(shape),
