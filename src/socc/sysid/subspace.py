@@ -21,6 +21,8 @@ residuals give ``Q``, ``S``, ``Ry``; ``K`` follows from the filter Riccati equat
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from ..errors import IdentificationError
@@ -73,11 +75,12 @@ def _prepare(u, y, order, block_rows):
 
 
 class _Layout:
-    """Index sets of the natural Gram order ``j * c + channel`` (j = time shift)."""
+    """Index sets of the natural Gram order ``j * c + channel`` (j = time shift); shared by
+    every call with the same sizes (:func:`_layout`), so read-only."""
 
     def __init__(self, s, m, l):
         c = m + l
-        idx = lambda blocks, channels: np.array([j * c + ch for j in blocks for ch in channels], dtype=int)
+        idx = lambda blocks, channels: np.array([j * c + ch for j in blocks for ch in channels], dtype=np.int64)
         inputs, outputs = range(m), range(m, c)
         self.up, self.uf = idx(range(s), inputs), idx(range(s, 2 * s), inputs)
         self.yp, self.yf = idx(range(s), outputs), idx(range(s, 2 * s), outputs)
@@ -88,6 +91,15 @@ class _Layout:
         self.uf_next, self.yf_next = idx(range(s + 1, 2 * s), inputs), idx(range(s + 1, 2 * s), outputs)
         self.u_now, self.y_now = idx([s], inputs), idx([s], outputs)
         self.size = 2 * s * c
+
+
+@lru_cache(maxsize=64)
+def _layout(s, m, l):
+    layout = _Layout(s, m, l)
+    for value in vars(layout).values():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    return layout
 
 
 def _t(x):
@@ -198,7 +210,7 @@ def _moesp_observability(u, y, first, layout, s, m, l, n, natural_gram, all_sing
     C = np.full((batch, l, n), np.nan)
     singular_values = np.full((batch, ls), np.nan)
     valid = np.zeros(batch, bool)
-    moesp_observability(first, u, y, columns, layout.permuted.astype(np.int64), m, l, s, n,
+    moesp_observability(first, u, y, columns, layout.permuted, m, l, s, n,
                         LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
                         gamma, A, C, singular_values, valid, all_singular_values, runs(batch))
     # B, D and the covariances read the natural order
@@ -236,7 +248,7 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
         finite[~products_ok] = finite_pulses(u[~products_ok], y[~products_ok])  # else: overflow
         u, y = np.where(products_ok[:, None, None], u, 0.0), np.where(products_ok[:, None, None], y, 0.0)
         first = np.where(products_ok[:, None, None, None], first, 0.0)
-    layout = _Layout(s, m, l)
+    layout = _layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
     if method == "moesp":
         gamma, A, C, singular_values, valid, gram = _moesp_observability(
