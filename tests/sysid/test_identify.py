@@ -206,3 +206,18 @@ def test_subspace_detuning_has_the_sign_of_the_cavity(rng):
     assert np.sign(result.detuning[0]).tolist() == [1.0, -1.0]
     # block means of a ZOH-driven cavity are not exactly a ZOH system: a few percent
     assert_allclose(np.abs(result.detuning[0]), 2 * np.pi * 150, rtol=0.05)
+
+
+@pytest.mark.parametrize("call, text", [
+    (lambda p, f: physics_fit(p, f[:200], 1e-6), "must match"),
+    (lambda p, f: physics_fit(p[:0], f[:0], 1e-6), "holds no samples"),
+    (lambda p, f: physics_fit(p, f, 1e-6, window=0), "window must be an integer"),
+    (lambda p, f: physics_fit(p, f, -1e-6), "sample_time must be a positive"),
+    (lambda p, f: inverse_traces(p, f, 1e-6, 2000.0, window=1), "window must be an integer"),
+    (lambda p, f: inverse_traces(np.stack([p, p]), np.stack([f, f]), 1e-6, [1.0, 2.0, 3.0]), "drive_gain shaped"),
+])
+def test_physics_estimators_name_bad_arguments(call, text):
+    """Mismatched waveforms used to be read past the shorter one's end."""
+    probe = np.exp(-np.arange(300) / 200.0) + 0j
+    with pytest.raises(IdentificationError, match=text):
+        call(probe, np.ones(300, complex))

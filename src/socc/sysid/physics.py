@@ -38,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ..errors import IdentificationError
 from .._threads import run_bounds, runs
 from ._energy_fit import _fit_kernel
 from ._inverse_trace import PEAK_STRIDE, trace_row, trace_scratch
@@ -78,15 +79,9 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
     dict of arrays shaped (...): ``half_bandwidth``, ``detuning`` (rad/s), ``drive_gain``
     (complex, 1/s; ``2 w12ext`` when calibrated), ``samples_used``, ``residual``.
     """
-    probe = np.asarray(probe)
-    forward = np.asarray(forward)
-    shape = probe.shape[:-1]
-    window = default_window(1.0 / sample_time) if window is None else int(window)
-    dtype = np.complex64 if probe.dtype == np.complex64 and forward.dtype == np.complex64 else np.complex128
-    p = np.ascontiguousarray(probe.reshape(-1, probe.shape[-1]), dtype=dtype)
-    f = np.ascontiguousarray(forward.reshape(-1, forward.shape[-1]), dtype=dtype)
+    p, f, sample_time, window, shape = _waveforms(probe, forward, sample_time, window)
     stride = max(1, window // 8) if stride is None else max(1, int(stride))
-    raw = _fit_kernel(p, f, float(sample_time), window, float(threshold), stride, runs(p.shape[0]))
+    raw = _fit_kernel(p, f, sample_time, window, float(threshold), stride, runs(p.shape[0]))
     # the trapezoidal pole is (2/Ts) tanh(lambda Ts / 2): exact for constant coefficients
     with np.errstate(invalid="ignore"):
         lam = np.arctanh((-raw[:, 0] + 1j * raw[:, 3]) * (0.5 * sample_time)) * (2.0 / sample_time)
@@ -98,6 +93,39 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
         "samples_used": np.nan_to_num(raw[:, 4]).astype(int).reshape(shape),
         "residual": raw[:, 5].reshape(shape),
     }
+
+
+def _waveforms(probe, forward, sample_time, window):
+    """Checked, flattened, C-contiguous complex ``(batch, n_samples)`` copies-if-needed of probe
+    and forward, the window in samples and the batch shape; IdentificationError names what is wrong."""
+    probe = np.asarray(probe)
+    forward = np.asarray(forward)
+    for name, value in (("probe", probe), ("forward", forward)):
+        if value.dtype.kind not in "biufc":
+            raise IdentificationError(f"{name} must hold numbers, got dtype {value.dtype}")
+        if value.ndim < 1 or value.shape[-1] < 1:
+            raise IdentificationError(f"{name} shaped {value.shape} holds no samples")
+    if probe.shape != forward.shape:
+        raise IdentificationError(f"probe shaped {probe.shape} and forward shaped {forward.shape} must match")
+    ts = float(sample_time)
+    if not (ts > 0 and np.isfinite(ts)):
+        raise IdentificationError(f"sample_time must be a positive number of seconds, got {sample_time!r}")
+    n = probe.shape[-1]
+    window = default_window(1.0 / ts) if window is None else window
+    if not isinstance(window, (int, np.integer)) or not 2 <= window:
+        raise IdentificationError(f"window must be an integer number of samples >= 2, got {window!r}")
+    dtype = np.complex64 if probe.dtype == np.complex64 and forward.dtype == np.complex64 else np.complex128
+    p = np.ascontiguousarray(probe.reshape(-1, n), dtype=dtype)
+    f = np.ascontiguousarray(forward.reshape(-1, n), dtype=dtype)
+    return p, f, ts, int(window), probe.shape[:-1]
+
+
+def _per_waveform(value, shape, name, dtype):
+    try:
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype), shape).reshape(-1))
+    except ValueError:
+        raise IdentificationError(f"{name} shaped {np.shape(value)} does not broadcast to the waveforms' "
+                                  f"{shape}") from None
 
 
 @njit(cache=True, parallel=True)
@@ -176,22 +204,18 @@ def inverse_summary(probe, forward, sample_time, drive_gain, start, stop, *, win
     Returns ``(w12, dw, w12_late, dw_late)`` shaped ``probe.shape[:-1]`` and, with
     ``keep_traces``, the traces (else None).
     """
-    probe = np.asarray(probe)
-    shape, n = probe.shape[:-1], probe.shape[-1]
-    window = default_window(1.0 / sample_time) if window is None else int(window)
-    dtype = np.complex64 if probe.dtype == np.complex64 and np.asarray(forward).dtype == np.complex64 else np.complex128
-    p = np.ascontiguousarray(probe.reshape(-1, n), dtype=dtype)
-    f = np.ascontiguousarray(np.asarray(forward).reshape(-1, n), dtype=dtype)
-    gain = np.ascontiguousarray(np.broadcast_to(np.asarray(drive_gain, np.complex128), shape).reshape(-1))
-    flat_int = lambda x: np.ascontiguousarray(np.broadcast_to(x, shape).reshape(-1), dtype=np.int64)
+    p, f, sample_time, window, shape = _waveforms(probe, forward, sample_time, window)
+    n = p.shape[1]
+    gain = _per_waveform(drive_gain, shape, "drive_gain", np.complex128)
+    start, stop = _per_waveform(start, shape, "start", np.int64), _per_waveform(stop, shape, "stop", np.int64)
     rows = p.shape[0] if keep_traces else 1
     w12 = np.empty((rows, n))
     dw = np.empty((rows, n))
     out = np.empty((p.shape[0], 4))
-    _inverse_summary_kernel(p, f, float(sample_time), window, float(threshold), gain, flat_int(start),
-                            np.minimum(flat_int(stop), n), w12, dw, out, runs(p.shape[0]))
+    _inverse_summary_kernel(p, f, sample_time, window, float(threshold), gain, np.clip(start, 0, n),
+                            np.clip(stop, 0, n), w12, dw, out, runs(p.shape[0]))
     values = tuple(out[:, i].reshape(shape) for i in range(4))
-    traces = (w12.reshape(probe.shape), dw.reshape(probe.shape)) if keep_traces else None
+    traces = (w12.reshape(shape + (n,)), dw.reshape(shape + (n,))) if keep_traces else None
     return values, traces
 
 
@@ -202,15 +226,9 @@ def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, thre
     equation. Samples where the windowed field is below ``threshold`` of its peak, or too
     close to the ends for a full window, are NaN.
     """
-    probe = np.asarray(probe)
-    forward = np.asarray(forward)
-    shape, n = probe.shape[:-1], probe.shape[-1]
-    window = default_window(1.0 / sample_time) if window is None else int(window)
-    dtype = np.complex64 if probe.dtype == np.complex64 and forward.dtype == np.complex64 else np.complex128
-    p = np.ascontiguousarray(probe.reshape(-1, n), dtype=dtype)
-    f = np.ascontiguousarray(forward.reshape(-1, n), dtype=dtype)
-    gain = np.ascontiguousarray(np.broadcast_to(np.asarray(drive_gain, np.complex128), shape).reshape(-1))
+    p, f, sample_time, window, shape = _waveforms(probe, forward, sample_time, window)
+    gain = _per_waveform(drive_gain, shape, "drive_gain", np.complex128)
     w12 = np.full(p.shape, np.nan)
     dw = np.full(p.shape, np.nan)
-    _inverse_kernel(p, f, float(sample_time), window, float(threshold), gain, w12, dw, runs(p.shape[0]))
-    return w12.reshape(probe.shape), dw.reshape(probe.shape)
+    _inverse_kernel(p, f, sample_time, window, float(threshold), gain, w12, dw, runs(p.shape[0]))
+    return w12.reshape(shape + p.shape[1:]), dw.reshape(shape + p.shape[1:])
