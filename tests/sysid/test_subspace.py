@@ -89,3 +89,12 @@ def test_mismatched_shapes_and_complex_data_are_refused(rng):
         moesp(np.zeros((2, 100)), np.zeros((2, 99)), order=1, block_rows=3)
     with pytest.raises(IdentificationError, match="real and imaginary parts"):
         moesp(np.zeros((1, 100), complex), np.zeros((1, 100)), order=1, block_rows=3)
+
+
+@pytest.mark.parametrize("position", [0, 37, 180, 199])
+def test_a_non_finite_sample_anywhere_invalidates_only_its_pulse(position, rng):
+    u, y, _ = _cavity_like(rng, 3, n_samples=200)
+    y[1, 1, position] = np.nan
+    u[2, 0, position] = -np.inf
+    model = moesp(u, y, order=2, block_rows=5, input_matrices=False)
+    assert model.valid.tolist() == [True, False, False]

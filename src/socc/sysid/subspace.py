@@ -240,9 +240,11 @@ def _n4sid_observability(u, y, first, layout, s, m, l, n):
 def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices, all_singular_values=True):
     batch, m, n_samples = u.shape
     l, s, n = y.shape[1], int(block_rows), int(order)
-    # a NaN or Inf sample reaches the zero-lag products, so they flag the pulses to check
+    # a NaN or Inf sample makes the sums of its channel's products NaN or Inf: the zero-lag ones
+    # read the first n - 2s + 1 samples, the largest lag's the last, together all of them
     first = first_block_row(u, y, 2 * s)
-    products_ok = np.isfinite(first).all(axis=(1, 2, 3))
+    products_ok = (np.isfinite(np.einsum("bii->bi", first[:, 0])).all(axis=1)
+                   & np.isfinite(np.einsum("bii->bi", first[:, -1])).all(axis=1))
     finite = products_ok.copy()
     if not products_ok.all():  # zeros in place of such pulses: no NaN reaches LAPACK (masked below)
         finite[~products_ok] = finite_pulses(u[~products_ok], y[~products_ok])  # else: overflow
@@ -254,10 +256,10 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
         gamma, A, C, singular_values, valid, gram = _moesp_observability(
             u, y, first, layout, s, m, l, n, input_matrices, all_singular_values)
         valid &= products_ok
-        # invalid entries get a harmless finite basis for the batched steps below (and NaN at the end)
-        gamma[~valid] = np.eye(l * s, n)
-        A[~valid] = 0.0
-        C[~valid] = gamma[~valid][:, :l]
+        if not valid.all():  # a harmless finite basis for the batched steps below (NaN at the end)
+            gamma[~valid] = np.eye(l * s, n)
+            A[~valid] = 0.0
+            C[~valid] = gamma[~valid][:, :l]
     else:
         gamma, A, C, singular_values, valid, gram = _n4sid_observability(u, y, first, layout, s, m, l, n)
         valid &= products_ok
@@ -276,8 +278,9 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
         valid &= np.all(np.isfinite(B), axis=(1, 2))
     results = dict(A=A, B=B, C=C, D=D, K=K, state_covariance=Q, output_covariance=Ry, cross_covariance=S,
                    innovation_covariance=innovation, singular_values=singular_values)
-    for key, value in results.items():
-        value[~valid] = np.nan
+    if not valid.all():
+        for value in results.values():
+            value[~valid] = np.nan
     results["valid"] = valid
     results["finite"] = finite
     results["overflow"] = finite & ~products_ok
