@@ -33,6 +33,7 @@ channel; paper section III.F). Pulses that are not ``ok`` (see :mod:`pulse_statu
 
 from __future__ import annotations
 
+import cmath
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -312,18 +313,17 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits
     u, y = _iq(f), _iq(v)
     model = moesp(u, y, order=order, block_rows=block_rows, sample_time=q * ts, input_matrices=fits,
                   all_singular_values=fits)
-    if model.order == 2:  # lambda_1 has the larger imaginary part
-        z = model.eigenvalues(continuous=False)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lam = np.log(z) / model.sample_time
-        swap = lam[..., 1].imag > lam[..., 0].imag
-        eig = np.where(swap[..., None], lam[..., ::-1], lam)
+    if model.order == 2 and model.C.shape[-2] == 2:  # lambda_1 has the larger imaginary part
+        shape = model.A.shape[:-2]
+        flat = lambda x: np.ascontiguousarray(x.reshape((-1, 2, 2)))
+        eig, sense = _order2_poles(flat(model.A), flat(model.C), model.sample_time)
+        eig, sense = eig.reshape(shape + (2,)), sense.reshape(shape)
     else:
         eig = model.eigenvalues()
         eig = np.take_along_axis(eig, np.argsort(-eig.imag, axis=-1), axis=-1)
+        # the sign of the detuning from the rotation sense in the output basis (C A C^-1)
+        sense = _rotation_sense(model.A, model.C)
     w12 = -eig.real.mean(-1)
-    # the sign of the detuning from the rotation sense in the output basis (C A C^-1)
-    sense = _rotation_sense(model.A, model.C)
     dw = np.abs(eig[..., 0].imag) * np.where(sense == 0, 1, sense)
     valid = model.valid & ok
     fit_p = np.full(ok.shape + (2,), np.nan)
@@ -349,6 +349,40 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits
         fit_p[idx] = nrmse_fit(sub(y), np.nan_to_num(prediction), mask)
         fit_s[idx] = nrmse_fit(sub(y), simulation, mask)
     return eig, w12, dw, fit_p, fit_s, model
+
+
+@njit(cache=True)
+def _order2_poles(A, C, sample_time):
+    """For 2 x 2 ``A`` and ``C`` (batch, 2, 2): the continuous poles ``log(z) / Ts`` with
+    ``lambda_1`` the one of larger imaginary part (as ``StateSpaceModel.eigenvalues`` orders
+    ``z``, then swapped where ``log`` reverses it), and :func:`_rotation_sense`, in one pass."""
+    batch = A.shape[0]
+    eig = np.empty((batch, 2), np.complex128)
+    sense = np.zeros(batch)
+    for b in range(batch):
+        a, bb, c, d = A[b, 0, 0], A[b, 0, 1], A[b, 1, 0], A[b, 1, 1]
+        root = cmath.sqrt(complex(0.25 * (a - d) ** 2 + bb * c, 0.0))
+        half = 0.5 * (a + d)
+        z0, z1 = half + root, half - root
+        i0, i1 = round(z0.imag, 12), round(z1.imag, 12)
+        if i1 < i0 or (i1 == i0 and z1.real < z0.real):
+            z0, z1 = z1, z0
+        if not (z0 == z0 and z1 == z1):  # NaN model (invalid pulse)
+            eig[b, 0] = eig[b, 1] = complex(np.nan, np.nan)
+            continue
+        l0 = cmath.log(z0) / sample_time if z0 != 0 else complex(-np.inf, 0.0)
+        l1 = cmath.log(z1) / sample_time if z1 != 0 else complex(-np.inf, 0.0)
+        if l1.imag > l0.imag:
+            l0, l1 = l1, l0
+        eig[b, 0], eig[b, 1] = l0, l1
+        c00, c01, c10, c11 = C[b, 0, 0], C[b, 0, 1], C[b, 1, 0], C[b, 1, 1]
+        m00, m01 = c00 * a + c01 * c, c00 * bb + c01 * d  # C A
+        m10, m11 = c10 * a + c11 * c, c10 * bb + c11 * d
+        turn = (m10 * c11 - m11 * c10) - (m01 * c00 - m00 * c01)
+        det = c00 * c11 - c01 * c10
+        if turn == turn and det == det:
+            sense[b] = np.sign(turn) * np.sign(det)
+    return eig, sense
 
 
 def _rotation_sense(A, C):
