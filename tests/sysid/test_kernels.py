@@ -208,3 +208,28 @@ def test_energy_fit_of_a_pulse_with_a_nan_sample_is_nan(rng):
     probe[1, 200] = np.nan
     fit = physics_fit(probe, np.stack([forward, forward]), 1e-6)
     assert np.isfinite(fit["half_bandwidth"][0]) and np.isnan(fit["half_bandwidth"][1])
+
+
+def test_order2_poles_match_the_general_eigenvalue_path(rng):
+    import sys
+
+    from socc.sysid.model import StateSpaceModel
+
+    identify_module = sys.modules["socc.sysid.identify"]
+    A = rng.normal(scale=0.6, size=(200, 2, 2)) + 0.3 * np.eye(2)
+    C = rng.normal(size=(200, 2, 2))
+    A[0] = np.diag([0.9, 0.95])   # real poles
+    A[1] = np.diag([-0.5, 0.7])   # a negative one: log has imaginary part pi
+    A[2] = np.nan                 # an invalid pulse
+    nan = np.full((200, 2, 2), np.nan)
+    model = StateSpaceModel(A=A, B=nan, C=C, D=nan, K=nan, state_covariance=nan, output_covariance=nan,
+                            cross_covariance=nan, innovation_covariance=nan, singular_values=nan[..., 0],
+                            sample_time=1e-6)
+    # the numpy path identify took before: eigenvalues of A, log, lambda_1 the larger imaginary part
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = np.log(model.eigenvalues(continuous=False)) / 1e-6
+    general = np.where((lam[:, 1].imag > lam[:, 0].imag)[:, None], lam[:, ::-1], lam)
+    poles, sense = identify_module._order2_poles(A, C, 1e-6)
+    assert_allclose(poles, general, rtol=1e-12)
+    assert np.array_equal(np.abs(sense), np.abs(identify_module._rotation_sense(A, C)))
+    assert np.array_equal(sense, np.nan_to_num(np.sign(identify_module._rotation_sense(A, C))) + 0.0)
