@@ -32,6 +32,20 @@ def station_pulses(n_pulses, seed=9001, noise=1e-3):
     return records_to_batch(records, config), truth
 
 
+def _interleaved_rates(runs, rounds=5):
+    """Best rate of each ``name: (function, count)``, measured round-robin so that every entry
+    sees the same machine load (a shared VM slows down for seconds at a time)."""
+    for function, _ in runs.values():
+        function()  # warm-up
+    best = {name: np.inf for name in runs}
+    for _ in range(rounds):
+        for name, (function, _) in runs.items():
+            start = time.perf_counter()
+            function()
+            best[name] = min(best[name], time.perf_counter() - start)
+    return {name: count / best[name] for name, (_, count) in runs.items()}
+
+
 def _rate(function, count, repeat=3):
     function()  # warm-up (numba compilation, allocator)
     best = np.inf
@@ -53,16 +67,18 @@ def subspace_rows(batch):
             out.append(moesp(u[s:s + 64], y[s:s + 64], order=ORDER, block_rows=BLOCK_ROWS, sample_time=1e-6, **kw))
         return out
 
-    rate_ac, _ = _rate(lambda: socc_run(input_matrices=False), n)
-    rate_lean, _ = _rate(lambda: socc_run(input_matrices=False, all_singular_values=False), n)
-    rate_all, _ = _rate(lambda: socc_run(), n)
+    runs = {"socc_ac": (lambda: socc_run(input_matrices=False), n),
+            "socc_lean": (lambda: socc_run(input_matrices=False, all_singular_values=False), n),
+            "socc_all": (lambda: socc_run(), n)}
     ours = np.concatenate([m.eigenvalues() for m in socc_run(input_matrices=False)])
-    result = {"socc_ac": rate_ac, "socc_lean": rate_lean, "socc_all": rate_all}
+    result = {}
     try:
         import ctrlsys
     except ImportError:
         ctrlsys = None
-    if ctrlsys is not None:
+    if ctrlsys is None:
+        result.update(_interleaved_rates(runs))
+    else:
         m_sub = min(n, 300)
         uf = [np.asfortranarray(u[i].T) for i in range(m_sub)]
         yf = [np.asfortranarray(y[i].T) for i in range(m_sub)]
@@ -75,8 +91,9 @@ def subspace_rows(batch):
                 eig.append(np.linalg.eigvals(out[0]))
             return eig
 
-        result["slicot_ac"], _ = _rate(lambda: slicot("C", "N"), m_sub, repeat=3)
-        result["slicot_all"], _ = _rate(lambda: slicot("A", "K"), m_sub, repeat=2)
+        runs["slicot_ac"] = (lambda: slicot("C", "N"), m_sub)
+        runs["slicot_all"] = (lambda: slicot("A", "K"), m_sub)
+        result.update(_interleaved_rates(runs))
         theirs = np.log(np.array(slicot("C", "N")).astype(complex)) / 1e-6
         theirs = np.sort_complex(theirs)
         mine = np.sort_complex(ours[:m_sub])
@@ -201,7 +218,8 @@ def main():
         "## Identification (`benchmarks/bench_sysid.py`)",
         "",
         "Subspace identification on raw 1820-sample cavity pulses (2 inputs, 2 outputs, order 2,",
-        "10 block rows), pulses per second on one core:",
+        "10 block rows), pulses per second on one core; socc and SLICOT are timed in turn, five rounds,",
+        "best of each, so that both see the same machine load:",
         "",
         "| implementation | what | pulses/s | vs SLICOT |",
         "| --- | --- | ---: | ---: |",
