@@ -49,8 +49,13 @@ def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None):
         wave = data[pulse, cavity]
         ax_a.plot(t_us, np.abs(wave), color=colour, lw=1.2, label=name)
         amplitude = np.abs(wave)
-        # unwrapped, so a phase near 180 degrees does not flicker between +180 and -180
-        phase = np.where(amplitude > 0.02 * amplitude.max(), np.degrees(np.unwrap(np.angle(wave))), np.nan)
+        # unwrapped over the samples shown (the noise before the RF would add turns), so a phase
+        # near 180 degrees does not flicker between +180 and -180, and started in (-180, 180]
+        shown = np.flatnonzero(amplitude > 0.02 * amplitude.max())
+        phase = np.full(wave.shape, np.nan)
+        if shown.size:
+            turned = np.unwrap(np.angle(wave[shown]))
+            phase[shown] = np.degrees(turned - 2 * np.pi * np.round(turned[0] / (2 * np.pi)))
         ax_p.plot(t_us, phase, color=colour, lw=1.0, label=name)
     _phases(ax_a, spans)
     _phases(ax_p, spans)
