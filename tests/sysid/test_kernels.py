@@ -233,3 +233,26 @@ def test_order2_poles_match_the_general_eigenvalue_path(rng):
     assert_allclose(poles, general, rtol=1e-12)
     assert np.array_equal(np.abs(sense), np.abs(identify_module._rotation_sense(A, C)))
     assert np.array_equal(sense, np.nan_to_num(np.sign(identify_module._rotation_sense(A, C))) + 0.0)
+
+
+@pytest.mark.parametrize("window", [31, 32, 17])
+def test_full_and_strided_traces_agree_for_any_window(window, rng):
+    """The running-sum path (stride 1) and the block path (stride 4) read the same windows."""
+    from socc.sysid._inverse_trace import trace_row, trace_scratch
+
+    n = 600
+    t = np.arange(n) * 1e-6
+    forward = np.where(t < 4e-4, 1.0, 0.0) * np.exp(0.3j) + 0.01 * rng.normal(size=n)
+    probe = np.zeros(n, complex)
+    for k in range(1, n):
+        probe[k] = probe[k - 1] * np.exp((-1400 + 600j) * 1e-6) + 2.8e-3 * forward[k - 1]
+    blk, grid = trace_scratch(n, window)
+    full = [np.full(n, np.nan), np.full(n, np.nan)]
+    strided = [np.full(n, np.nan), np.full(n, np.nan)]
+    trace_row(probe, forward, 1e-6, window, 0.05, 2800.0 + 0j, *full, 1, blk, grid)
+    trace_row(probe, forward, 1e-6, window, 0.05, 2800.0 + 0j, *strided, 4, blk, grid)
+    on = np.isfinite(strided[0])
+    assert on.sum() > 50 and np.array_equal(on, np.isfinite(full[0]) & ((np.arange(n) - window // 2) % 4 == 0))
+    assert_allclose(full[0][on], strided[0][on], rtol=1e-9)
+    assert_allclose(full[1][on], strided[1][on], rtol=1e-9, atol=1e-6)
+    assert_allclose(np.nanmedian(full[0]), 1400.0, rtol=5e-3)  # g is the nominal 2800, not the ZOH value

@@ -1,7 +1,7 @@
 """Compiled kernel of the inverse cavity equation: intra-pulse ``w12(t)``, ``dw(t)`` of one waveform.
 
-The trace at sample ``k`` uses the window ``[k - half, k + half)`` (``half = window // 2``) and
-the difference quotient ``(V[k + half] - V[k - half]) / (window Ts)`` (see
+The trace at sample ``k`` uses the window ``[k - half, k - half + window)`` (``half = window // 2``)
+and the difference quotient ``(V[k - half + window] - V[k - half]) / (window Ts)`` (see
 :mod:`socc.sysid.physics`). Which samples count is decided against the peak of the windowed
 field on the grid ``k = half + 4 g``, whatever the trace stride, so a full trace and a strided
 one select the same samples. That grid is read in blocks (:mod:`socc.sysid._energy_fit`); a
@@ -56,7 +56,7 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
         return
     limit2 = threshold * threshold * peak2
     scale = 1.0 / (window * sample_time)
-    half_w = 0.5 / window  # D Ts / 2 = (V[k + half] - V[k - half]) / (2 window)
+    half_w = 0.5 / window  # D Ts / 2 = (V[k - half + window] - V[k - half]) / (2 window)
     g_re, g_im = g.real, g.imag
     if stride % PEAK_STRIDE == 0:
         for gi in range(0, n_grid, stride // PEAK_STRIDE):
@@ -84,8 +84,10 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
         sf_im += forward[j].imag
     g_re, g_im = g_re * inv_w, g_im * inv_w
     phase = 0  # (k - half) % stride without a division per sample
-    for k in range(half, n - half):
-        new_v, old_v = probe[k + half], probe[k - half]  # k + half <= n - 1 throughout
+    # window [k - half, k - half + window); its difference sample k - half + window <= n - 1
+    for k in range(half, n - window + half):
+        first, last = k - half, k - half + window
+        new_v, old_v = probe[last], probe[first]
         dv_re, dv_im = new_v.real - old_v.real, new_v.imag - old_v.imag
         if phase == 0:
             vb_re, vb_im = sv_re * inv_w, sv_im * inv_w
@@ -99,6 +101,6 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
         phase = phase + 1 if phase + 1 < stride else 0
         sv_re += dv_re
         sv_im += dv_im
-        new_f, old_f = forward[k + half], forward[k - half]
+        new_f, old_f = forward[last], forward[first]
         sf_re += new_f.real - old_f.real
         sf_im += new_f.imag - old_f.imag
