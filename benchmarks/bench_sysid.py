@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 from socc.cavity import Station, StationConfig  # noqa: E402
 from socc.cavity.scenarios import records_to_batch  # noqa: E402
 from socc.sysid import identify, moesp, physics_fit  # noqa: E402
+from socc.sysid._gram import first_block_row  # noqa: E402
 
 BLOCK_ROWS, ORDER = 10, 2
 
@@ -69,7 +70,10 @@ def subspace_rows(batch):
 
     runs = {"socc_ac": (lambda: socc_run(input_matrices=False), n),
             "socc_lean": (lambda: socc_run(input_matrices=False, all_singular_values=False), n),
-            "socc_all": (lambda: socc_run(), n)}
+            "socc_all": (lambda: socc_run(), n),
+            # the lagged products alone (the Gram matrix's first block row): the part at the FMA limit
+            "socc_products": (lambda: [first_block_row(u[s:s + 64], y[s:s + 64], 2 * BLOCK_ROWS)
+                                       for s in range(0, n, 64)], n)}
     ours = np.concatenate([m.eigenvalues() for m in socc_run(input_matrices=False)])
     result = {}
     try:
@@ -130,9 +134,9 @@ def physics_rows(batch, truth):
     p = batch.probe.astype(np.complex64)
     f = batch.forward.astype(np.complex64)
     n = p.shape[0] * p.shape[1]
-    rate, _ = _rate(lambda: physics_fit(p, f, batch.sample_time), n)
+    rate, _ = _rate(lambda: physics_fit(p, f, batch.sample_time), n, repeat=15)
     with threads(2) as count:
-        rate2, _ = _rate(lambda: physics_fit(p, f, batch.sample_time), n)
+        rate2, _ = _rate(lambda: physics_fit(p, f, batch.sample_time), n, repeat=15)
     fit = physics_fit(p, f, batch.sample_time)
     error = fit["half_bandwidth"] / (2 * np.pi) - truth
     out = {"physics_rate": rate, "physics_rate_2": rate2 if count == 2 else float("nan"),
@@ -194,16 +198,18 @@ def station_latency(batch):
     from socc.detect import Detector
 
     detector = Detector(reference_pulses=min(50, batch.n_pulses)).fit(batch)
-    for method in ("physics", "inverse", "subspace", "detector"):
-        run = (lambda: detector.score(one)) if method == "detector" else (lambda: identify(one, method, fits=False))
-        _, quick = _rate(run, 1, repeat=50)
-        with threads(2) as count:
-            _, quick2 = _rate(run, 1, repeat=50)
-        full = float("nan")
-        if method != "detector":
-            _, full = _rate(lambda: identify(one, method), 1, repeat=5)
+    methods = ("physics", "inverse", "subspace", "detector")
+    quick_run = lambda method: ((lambda: detector.score(one)) if method == "detector"
+                                else (lambda: identify(one, method, fits=False)))
+    # round-robin over the methods, many rounds: a slow spell of the VM then hits all of them
+    quick = _interleaved_rates({m: (quick_run(m), 1) for m in methods}, rounds=40)
+    with threads(2) as count:
+        quick2 = _interleaved_rates({m: (quick_run(m), 1) for m in methods}, rounds=40)
+    full = _interleaved_rates({m: ((lambda m=m: identify(one, m)), 1) for m in methods[:3]}, rounds=5)
+    for method in methods:
         rows["detector (physics features + decision)" if method == "detector" else method] = (
-            quick * 1e3, quick2 * 1e3 if count == 2 else float("nan"), full * 1e3)
+            1e3 / quick[method], 1e3 / quick2[method] if count == 2 else float("nan"),
+            1e3 / full[method] if method in full else float("nan"))
     return rows
 
 
@@ -239,6 +245,12 @@ def main():
     if "eig_error" in sub:
         lines += ["", f"Largest relative difference of socc's eigenvalues from SLICOT's on these pulses: "
                       f"{sub['eig_error']:.1e}."]
+    if "socc_products" in sub:
+        per = lambda key: 1e6 / sub[key]
+        lines += ["", f"Per pulse, socc's A, C path takes {per('socc_ac'):.0f} us, of which {per('socc_products'):.0f} us "
+                      f"are the lagged products of its first Gram block row ({2 * BLOCK_ROWS} lags x 16 channel "
+                      "pairs x 1801 samples, about 576,000 multiply-adds, at the limit of this CPU's 256-bit FMA units)"
+                  + (f"; SLICOT takes {per('slicot_ac'):.0f} us." if "slicot_ac" in sub else ".")]
     lines += [
         "",
         "Half bandwidth against the simulator's truth (32 cavities x 40 pulses, noise 1e-3 of full",
