@@ -3,10 +3,12 @@
 Each waveform is read once, in three passes that the compiler can pipeline or vectorise
 (a single pass with running window sums is bound by the latency of their additions):
 
-1. sums of blocks of ``gcd``-sized sample groups (the stride divides the window, so every
-   window is a whole number of blocks) and the first probe sample of each block;
+1. sums over blocks of ``bs`` samples (``bs`` the largest number dividing both the window and
+   the stride, so every window and every grid step is a whole number of blocks) and the first
+   probe sample of each block;
 2. the window means on the stride grid, from running sums over blocks, and their peak;
-3. the normal equations over the grid points above threshold, as a masked reduction.
+3. the normal equations of the trapezoidal energy balance (midpoint means, see
+   :mod:`socc.sysid.physics`) over the grid points above threshold, as a masked reduction.
 
 The window at grid point ``g`` spans samples ``[g stride, g stride + window)``; its difference
 quotient uses samples ``g stride + window`` and ``g stride`` (the first samples of blocks
@@ -21,6 +23,7 @@ import numpy as np
 from numba import njit, prange
 
 from .._threads import run_bounds
+
 
 @njit(cache=True)
 def _solve3(xx, xy):
