@@ -28,7 +28,7 @@ def test_physics_fit_is_exact_on_noise_free_constant_cavity():
     # the windowed equation is exact for ZOH signals: rounding and the 1e-10 ridge remain
     assert_allclose(fit["half_bandwidth"], w12[:, 0], rtol=1e-8)
     assert_allclose(fit["detuning"], dw[:, 0], atol=1e-6)
-    assert_allclose(fit["drive_gain"].real / 2, EXT, rtol=1e-3)  # g_d = g (e^(lambda Ts)-1)/(lambda Ts)
+    assert_allclose(fit["drive_gain"].real / 2, EXT, rtol=1e-3)  # the trapezoidal gain is g (1 - (lambda Ts)^2 / 12)
 
 
 def test_inverse_traces_follow_a_half_bandwidth_that_changes_within_the_pulse():

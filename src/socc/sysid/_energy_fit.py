@@ -56,7 +56,8 @@ def _solve3(xx, xy):
 
 @njit(cache=True, parallel=True)
 def _fit_kernel(probe, forward, sample_time, window, threshold, stride, n_runs):
-    # probe, forward: (batch, n_samples) complex. Per entry: w12_d, Re g_d, Im g_d, dw_d,
+    # probe, forward: (batch, n_samples) complex. Per entry: -Re p, Re g, Im g, Im p (p the
+    # trapezoidal pole (2/Ts) tanh(lambda Ts/2), mapped back by physics_fit),
     # samples used, rms residual of the energy equation.
     batch = probe.shape[0]
     out = np.full((batch, 6), np.nan)

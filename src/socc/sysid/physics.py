@@ -13,7 +13,8 @@ of ``W`` samples centred at ``k``::
 
     D[k] = (V[k+h] - V[k-h]) / (W Ts) = lambda Vm[k] + g Fbar[k],   Vm = Vbar + D Ts / 2,
 
-with the window means ``Vbar``, ``Fbar`` (``Vm`` is the mean of the step midpoints). Multiplying
+with the window means ``Vbar``, ``Fbar`` over ``[k-h, k-h+W)`` (``h = W // 2``; ``V[k+h]`` reads
+``V[k-h+W]`` for an odd ``W``) and ``Vm`` the mean of the step midpoints. Multiplying
 by ``conj(Vm)`` and taking the real part removes the detuning exactly (the energy balance
 ``d|V|^2/dt / 2 = -w12 |V|^2 + Re(g V* F)``)::
 
