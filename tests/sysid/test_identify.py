@@ -221,3 +221,9 @@ def test_physics_estimators_name_bad_arguments(call, text):
     probe = np.exp(-np.arange(300) / 200.0) + 0j
     with pytest.raises(IdentificationError, match=text):
         call(probe, np.ones(300, complex))
+
+
+def test_identify_names_a_drive_gain_of_the_wrong_shape(lorentz_batch):
+    batch = lorentz_batch[0].select(slice(0, 1))
+    with pytest.raises(IdentificationError, match="drive_gain shaped"):
+        identify(batch, "inverse", drive_gain=[1.0, 2.0, 3.0])

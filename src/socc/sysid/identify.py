@@ -217,7 +217,7 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
         if method == "greybox":
             w12, dw, gain = _greybox(probe, forward, ts, w12, dw, gain, ok, start, decimation)
         if method == "inverse":
-            g = gain if drive_gain is None else np.broadcast_to(np.asarray(drive_gain, complex), status.shape)
+            g = gain if drive_gain is None else _broadcast_gain(drive_gain, status.shape)
             (w12, dw, w12_late, dw_late), traces = inverse_summary(probe, forward, ts, g, start, stop,
                                                                     window=window, keep_traces=keep_traces)
             extra["half_bandwidth_late"], extra["detuning_late"] = w12_late, dw_late
@@ -248,6 +248,14 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
     return Identification(method=method, eigenvalues=eigenvalues, half_bandwidth=w12, detuning=dw,
                           fit_prediction=fit_prediction, fit_simulation=fit_simulation, status=status,
                           drive_gain=np.asarray(gain), extra=extra)
+
+
+def _broadcast_gain(drive_gain, shape):
+    try:
+        return np.broadcast_to(np.asarray(drive_gain, complex), shape)
+    except (ValueError, TypeError):
+        raise IdentificationError(f"drive_gain shaped {np.shape(drive_gain)} does not broadcast to the batch's "
+                                  f"(n_pulses, n_cavities) = {shape}") from None
 
 
 def _decimate(x, q, start):
