@@ -144,10 +144,9 @@ def hankel_gram(u: np.ndarray, y: np.ndarray, n_blocks: int, order: np.ndarray |
     u, y : ndarray, shapes (batch, m, n_samples) and (batch, l, n_samples), float64
     n_blocks : int
         ``2s``.
-
     order : ndarray of int, optional
         A permutation of the natural indices: row/column ``i`` of the result is natural index
-        ``order[i]`` (written directly, without a permuted copy).
+        ``order[i]``.
     first : ndarray, optional
         :func:`first_block_row` of ``u``, ``y``, if the caller has it.
 
@@ -163,28 +162,44 @@ def hankel_gram(u: np.ndarray, y: np.ndarray, n_blocks: int, order: np.ndarray |
     n = n_samples - n_blocks + 1
     first = first_block_row(u, y, n_blocks) if first is None else first
     size = n_blocks * c
-    order = np.arange(size) if order is None else np.asarray(order, dtype=np.int64)
     out = np.empty((batch, size, size))
-    _fill_gram(first, u, y, n, order, out)
+    _fill_gram(first, u, y, n, out)
+    if order is not None:
+        order = np.asarray(order, dtype=np.int64)
+        out = np.ascontiguousarray(out[:, order[:, None], order[None, :]])
     return out
 
 
 @njit(cache=True)
-def _fill_gram(first, u, y, n, order, out):
-    batch, n_blocks, c, _ = first.shape
-    size = n_blocks * c
-    natural = np.empty((size, size))
-    edges = np.zeros((2, size))
-    for b in range(batch):
-        gram_into(first[b], u, y, b, n, order, natural, edges, out[b])
+def _fill_gram(first, u, y, n, out):
+    edges = np.zeros((2, out.shape[1]))
+    for b in range(first.shape[0]):
+        natural_gram_into(first[b], u, y, b, n, edges, out[b])
+
+
+@njit(cache=True, inline="always", boundscheck=False, fastmath=_FAST)
+def _shifted_step(row, previous, tail, head, start, shift, stop, t_row, h_row):
+    """``row[k] = previous[k - shift] + t_row tail[k] - h_row head[k]`` for ``start <= k < stop``,
+    through views indexed from 0 (a negative index test per element would stop vectorisation)."""
+    r = row[start:stop]
+    p = previous[start - shift:stop - shift]
+    t = tail[start:stop]
+    h = head[start:stop]
+    for k in range(stop - start):
+        r[k] = p[k] + t_row * t[k] - h_row * h[k]
+
+
+@njit(cache=True, inline="always")
+def _grouped(j, ch, m, l, n_blocks):
+    """Index of channel ``ch`` at shift ``j`` in the grouped order [inputs by shift, outputs by shift]."""
+    return j * m + ch if ch < m else n_blocks * m + j * l + ch - m
 
 
 @njit(cache=True, boundscheck=False)
-def gram_into(first, u, y, b, n, order, natural, edges, target, upper_only=False):
-    """Pulse ``b``'s Gram matrix from its first block row ``first (n_blocks, c, c)``: blocks
-    (i, j) from T(0, j - i) and the edge corrections in the natural order (scratch
-    ``natural``, ``edges``), then gathered row by row,
-    ``target[r, :] = G[order[r], order]`` (only ``k >= r`` with ``upper_only``)."""
+def natural_gram_into(first, u, y, b, n, edges, target):
+    """Pulse ``b``'s Gram matrix in the natural order ``j c + ch``, whole, from its first block
+    row ``first (n_blocks, c, c)``: block column 0 is ``T(0, i)^T``, every later entry
+    the recursion on the entry ``c`` rows and columns before it (scratch ``edges (2, size)``)."""
     n_blocks, c = first.shape[0], first.shape[1]
     size = n_blocks * c
     tail, head = edges[0], edges[1]  # tail[i c + a] = w[a, N + i - 1], head[i c + a] = w[a, i - 1]
@@ -193,24 +208,66 @@ def gram_into(first, u, y, b, n, order, natural, edges, target, upper_only=False
         for i in range(1, n_blocks):
             tail[i * c + a] = x[n + i - 1]
             head[i * c + a] = x[i - 1]
-    for d in range(n_blocks):
-        for a in range(c):
+    for a in range(c):
+        for d in range(n_blocks):
             for e in range(c):
-                natural[a, d * c + e] = first[d, a, e]
-    for row in range(c, size):
-        t_row, h_row = tail[row], head[row]
-        previous = natural[row - c]
-        current = natural[row]
-        for col in range((row // c) * c, size):
-            current[col] = previous[col - c] + t_row * tail[col] - h_row * head[col]
-    for i in range(size):
-        for j in range((i // c) * c, size):
-            natural[j, i] = natural[i, j]
-    for r in range(size):
-        source = natural[order[r]]
+                target[a, d * c + e] = first[d, a, e]
+    for r in range(c, size):
+        i, a = r // c, r % c
         row = target[r]
-        for k in range(r if upper_only else 0, size):
-            row[k] = source[order[k]]
+        for e in range(c):
+            row[e] = first[i, e, a]
+        _shifted_step(row, target[r - c], tail, head, c, c, size, tail[r], head[r])
+
+
+@njit(cache=True, boundscheck=False)
+def slicot_gram_into(first, u, y, b, n, m, edges, grouped, target):
+    """Pulse ``b``'s Gram matrix in SLICOT's order ``[Uf Up Yp Yf]``, whole
+    (:func:`natural_gram_into`), for an even number of blocks.
+
+    The recursion runs in the grouped order ``[Up Uf Yp Yf]`` (scratch ``grouped``), where
+    every row is two contiguous runs (inputs, outputs) shifted by one block; SLICOT's order
+    swaps the two input groups, a copy of three contiguous segments per row.
+    """
+    n_blocks, c = first.shape[0], first.shape[1]
+    l = c - m
+    size = n_blocks * c
+    n_in = n_blocks * m
+    half = n_in // 2
+    tail, head = edges[0], edges[1]
+    for a in range(c):
+        x = _channel(u, y, b, a)
+        for i in range(1, n_blocks):
+            g = _grouped(i, a, m, l, n_blocks)
+            tail[g] = x[n + i - 1]
+            head[g] = x[i - 1]
+    for a in range(c):
+        row = grouped[_grouped(0, a, m, l, n_blocks)]
+        for d in range(n_blocks):
+            for e in range(c):
+                row[_grouped(d, e, m, l, n_blocks)] = first[d, a, e]
+    for i in range(1, n_blocks):
+        for a in range(c):
+            g = _grouped(i, a, m, l, n_blocks)
+            row = grouped[g]
+            previous = grouped[_grouped(i - 1, a, m, l, n_blocks)]
+            for e in range(m):
+                row[e] = first[i, e, a]
+            for e in range(l):
+                row[n_in + e] = first[i, m + e, a]
+            _shifted_step(row, previous, tail, head, m, m, n_in, tail[g], head[g])
+            _shifted_step(row, previous, tail, head, n_in + l, l, size, tail[g], head[g])
+    for g in range(size):
+        r = g + half if g < half else g - half if g < n_in else g
+        _copy(grouped[g, half:n_in], target[r, :half])
+        _copy(grouped[g, :half], target[r, half:n_in])
+        _copy(grouped[g, n_in:], target[r, n_in:])
+
+
+@njit(cache=True, inline="always", boundscheck=False)
+def _copy(source, target):
+    for k in range(source.shape[0]):
+        target[k] = source[k]
 
 
 def upper_cholesky(gram: np.ndarray, n_required: int | None = None, overwrite: bool = False):

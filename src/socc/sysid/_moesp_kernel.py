@@ -15,40 +15,43 @@ from numba import njit, prange
 
 from ._dense import dominant_subspace, small_matmul, solve_small, symmetric_eigenvalues
 from .._threads import run_bounds
-from ._gram import gram_into
+from ._gram import _first_block_row, slicot_gram_into
 
 
 @njit(cache=True, parallel=True)
-def moesp_observability(first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+def moesp_observability(first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
                         gamma, A, C, sv, valid, all_values, n_runs):
     """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
     (pre-filled NaN / False). Without ``all_values`` only the ``n`` leading singular values
     are computed (the Ritz values of the subspace iteration), the rest stay NaN.
 
-    The Gram matrix of each pulse is built in SLICOT's order ``[Uf Up Yp Yf]`` (``order``)
-    from its first block row ``first`` and the signals ``u``, ``y`` (:mod:`._gram`), in cache.
+    Each pulse's lagged products are written to ``first (b, 2s, c, c)`` (the Gram matrix's
+    first block row) and its Gram matrix is built from them in SLICOT's order
+    ``[Uf Up Yp Yf]`` (:mod:`._gram`) while the pulse's samples are still in cache. A pulse
+    with a non-finite sample, or products that overflow, has a non-finite Gram diagonal and
+    is skipped before LAPACK sees it.
     Pulses are shared among numba's threads in ``n_runs`` contiguous runs (:mod:`socc._threads`).
     """
     batch = first.shape[0]
     if n_runs == 1:  # no thread launch
-        _observability_run(0, batch, first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+        _observability_run(0, batch, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
                            gamma, A, C, sv, valid, all_values)
         return
     for r in prange(n_runs):
         lo, hi = run_bounds(r, n_runs, batch)
-        _observability_run(lo, hi, first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+        _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
                            gamma, A, C, sv, valid, all_values)
 
 
 @njit(cache=True)
-def _observability_run(lo, hi, first, u, y, n_columns, order, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
                        gamma, A, C, sv, valid, all_values):
     """Pulses ``lo <= b < hi`` of :func:`moesp_observability`, one set of scratch arrays."""
     size = first.shape[1] * first.shape[2]
     ms, ls = m * s, l * s
     n_factor = 2 * ms + ls
     work = np.empty((size, size))
-    natural = np.empty((size, size))
+    grouped = np.empty((size, size))
     edges = np.zeros((2, size))
     diagonal = np.empty(size)
     p = np.empty((ls, ls))
@@ -66,7 +69,8 @@ def _observability_run(lo, hi, first, u, y, n_columns, order, m, l, s, n, dpotrf
     n_past = np.array([ms + ls], np.int32)
     info = np.zeros(1, np.int32)
     for b in range(lo, hi):
-        gram_into(first[b], u, y, b, n_columns, order, natural, edges, work, True)
+        _first_block_row(b, b + 1, u, y, 2 * s, first)
+        slicot_gram_into(first[b], u, y, b, n_columns, m, edges, grouped, work)
         ok = True
         for i in range(size):
             diagonal[i] = work[i, i]

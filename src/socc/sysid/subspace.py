@@ -201,21 +201,21 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
     return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
 
 
-def _moesp_observability(u, y, first, layout, s, m, l, n, natural_gram, all_singular_values=True):
-    """Compiled MOESP to gamma, A, C and the singular values (:mod:`._moesp_kernel`)."""
-    batch, ls = u.shape[0], l * s
+def _moesp_observability(u, y, layout, s, m, l, n, all_singular_values=True):
+    """Compiled MOESP to gamma, A, C and the singular values (:mod:`._moesp_kernel`), with
+    the first Gram block row of every pulse."""
+    batch, ls, c = u.shape[0], l * s, m + l
     columns = u.shape[-1] - 2 * s + 1
+    first = np.empty((batch, 2 * s, c, c))
     gamma = np.full((batch, ls, n), np.nan)
     A = np.full((batch, n, n), np.nan)
     C = np.full((batch, l, n), np.nan)
     singular_values = np.full((batch, ls), np.nan)
     valid = np.zeros(batch, bool)
-    moesp_observability(first, u, y, columns, layout.permuted, m, l, s, n,
+    moesp_observability(first, u, y, columns, m, l, s, n,
                         LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
                         gamma, A, C, singular_values, valid, all_singular_values, runs(batch))
-    # B, D and the covariances read the natural order
-    gram = hankel_gram(u, y, 2 * s, first=first) if natural_gram else None
-    return gamma, A, C, singular_values, valid, gram
+    return first, gamma, A, C, singular_values, valid
 
 
 def _n4sid_observability(u, y, first, layout, s, m, l, n):
@@ -240,9 +240,15 @@ def _n4sid_observability(u, y, first, layout, s, m, l, n):
 def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices, all_singular_values=True):
     batch, m, n_samples = u.shape
     l, s, n = y.shape[1], int(block_rows), int(order)
+    layout = _layout(s, m, l)
+    n_columns = n_samples - 2 * s + 1
+    if method == "moesp":
+        first, gamma, A, C, singular_values, valid = _moesp_observability(
+            u, y, layout, s, m, l, n, all_singular_values)
+    else:
+        first = first_block_row(u, y, 2 * s)
     # a NaN or Inf sample makes the sums of its channel's products NaN or Inf: the zero-lag ones
     # read the first n - 2s + 1 samples, the largest lag's the last, together all of them
-    first = first_block_row(u, y, 2 * s)
     products_ok = (np.isfinite(np.einsum("bii->bi", first[:, 0])).all(axis=1)
                    & np.isfinite(np.einsum("bii->bi", first[:, -1])).all(axis=1))
     finite = products_ok.copy()
@@ -250,11 +256,9 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
         finite[~products_ok] = finite_pulses(u[~products_ok], y[~products_ok])  # else: overflow
         u, y = np.where(products_ok[:, None, None], u, 0.0), np.where(products_ok[:, None, None], y, 0.0)
         first = np.where(products_ok[:, None, None, None], first, 0.0)
-    layout = _layout(s, m, l)
-    n_columns = n_samples - 2 * s + 1
     if method == "moesp":
-        gamma, A, C, singular_values, valid, gram = _moesp_observability(
-            u, y, first, layout, s, m, l, n, input_matrices, all_singular_values)
+        # B, D and the covariances read the natural order
+        gram = hankel_gram(u, y, 2 * s, first=first) if input_matrices else None
         valid &= products_ok
         if not valid.all():  # a harmless finite basis for the batched steps below (NaN at the end)
             gamma[~valid] = np.eye(l * s, n)
