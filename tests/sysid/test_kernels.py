@@ -6,7 +6,7 @@ from numpy.testing import assert_allclose
 
 from socc.sysid import moesp
 from socc.sysid._dense import dominant_subspace, solve_small, symmetric_eigenvalues
-from socc.sysid._gram import finite_pulses, first_block_row, hankel_gram, slicot_gram_into
+from socc.sysid._gram import finite_pulses, first_block_row, hankel_gram, moesp_gram_into
 from socc.sysid._lapack import LAPACK
 
 
@@ -27,8 +27,9 @@ def test_gram_equals_the_explicit_hankel_product(m, l, n_blocks, rng):
 
 
 @pytest.mark.parametrize("m, l, n_blocks", [(2, 2, 20), (1, 2, 6), (3, 1, 8), (2, 3, 10)])
-def test_slicot_order_gram_equals_the_permuted_hankel_product(m, l, n_blocks, rng):
-    """The Gram matrix the MOESP kernel factorises, in SLICOT's order [Uf Up Yp Yf]."""
+def test_moesp_order_gram_equals_the_permuted_hankel_product(m, l, n_blocks, rng):
+    """The Gram matrix the MOESP kernel factorises, in SLICOT's order [Uf Up Yp Yf] with
+    Uf's blocks s+1, ..., 2s-1, s."""
     n_samples, c, s = 61, m + l, n_blocks // 2
     u = rng.normal(size=(2, m, n_samples))
     y = rng.normal(size=(2, l, n_samples))
@@ -36,12 +37,12 @@ def test_slicot_order_gram_equals_the_permuted_hankel_product(m, l, n_blocks, rn
     columns = n_samples - n_blocks + 1
     first = first_block_row(u, y, n_blocks)
     size = n_blocks * c
-    order = [j * c + ch for group in [(range(s, 2 * s), range(m)), (range(s), range(m)),
+    order = [j * c + ch for group in [([*range(s + 1, 2 * s), s], range(m)), (range(s), range(m)),
                                       (range(s), range(m, c)), (range(s, 2 * s), range(m, c))]
              for j in group[0] for ch in group[1]]
     for b in range(2):
         got = np.full((size, size), np.nan)
-        slicot_gram_into(first[b], u, y, b, columns, m, np.zeros((2, size)), np.empty((size, size)), got)
+        moesp_gram_into(first[b], u, y, b, columns, m, np.zeros((2, size)), np.empty((size, size)), got)
         hankel = np.concatenate([w[b, :, j:j + columns].T for j in range(n_blocks)], axis=1)
         expected = (hankel.T @ hankel)[np.ix_(order, order)]
         assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())

@@ -221,13 +221,15 @@ def natural_gram_into(first, u, y, b, n, edges, target):
 
 
 @njit(cache=True, boundscheck=False)
-def slicot_gram_into(first, u, y, b, n, m, edges, grouped, target):
-    """Pulse ``b``'s Gram matrix in SLICOT's order ``[Uf Up Yp Yf]``, whole
-    (:func:`natural_gram_into`), for an even number of blocks.
+def moesp_gram_into(first, u, y, b, n, m, edges, grouped, target):
+    """Pulse ``b``'s Gram matrix in MOESP's order, whole (:func:`natural_gram_into`), for an
+    even number ``2s`` of blocks: SLICOT's ``[Uf Up Yp Yf]``, except that ``Uf`` holds its
+    blocks as ``s+1, ..., 2s-1, s`` (the current input ``u_s`` last, where the regression for
+    the next state sequence needs it; the span of ``Uf``, and so MOESP's projection, is the same).
 
     The recursion runs in the grouped order ``[Up Uf Yp Yf]`` (scratch ``grouped``), where
-    every row is two contiguous runs (inputs, outputs) shifted by one block; SLICOT's order
-    swaps the two input groups, a copy of three contiguous segments per row.
+    every row is two contiguous runs (inputs, outputs) shifted by one block; the result
+    reorders the input groups, a copy of contiguous segments per row.
     """
     n_blocks, c = first.shape[0], first.shape[1]
     l = c - m
@@ -258,8 +260,9 @@ def slicot_gram_into(first, u, y, b, n, m, edges, grouped, target):
             _shifted_step(row, previous, tail, head, m, m, n_in, tail[g], head[g])
             _shifted_step(row, previous, tail, head, n_in + l, l, size, tail[g], head[g])
     for g in range(size):
-        r = g + half if g < half else g - half if g < n_in else g
-        _copy(grouped[g, half:n_in], target[r, :half])
+        r = g + half if g < half else g - m if g < half + m else g - half - m if g < n_in else g
+        _copy(grouped[g, half + m:n_in], target[r, :half - m])
+        _copy(grouped[g, half:half + m], target[r, half - m:half])
         _copy(grouped[g, :half], target[r, half:n_in])
         _copy(grouped[g, n_in:], target[r, n_in:])
 

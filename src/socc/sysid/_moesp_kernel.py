@@ -15,19 +15,23 @@ from numba import njit, prange
 
 from ._dense import dominant_subspace, small_matmul, solve_small, symmetric_eigenvalues
 from .._threads import run_bounds
-from ._gram import _first_block_row, slicot_gram_into
+from ._gram import _first_block_row, moesp_gram_into
+from ._moesp_inputs import inputs_and_noise
 
 
 @njit(cache=True, parallel=True)
 def moesp_observability(first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
-                        gamma, A, C, sv, valid, all_values, n_runs):
+                        gamma, A, C, sv, valid, all_values, inputs, B, D, sigma, n_runs):
     """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
     (pre-filled NaN / False). Without ``all_values`` only the ``n`` leading singular values
-    are computed (the Ritz values of the subspace iteration), the rest stay NaN.
+    are computed (the Ritz values of the subspace iteration), the rest stay NaN. With
+    ``inputs``, also ``B (b, n, m)``, ``D (b, l, m)`` and the noise covariance
+    ``sigma (b, n + l, n + l)`` from the same factor (:mod:`._moesp_inputs`).
 
     Each pulse's lagged products are written to ``first (b, 2s, c, c)`` (the Gram matrix's
     first block row) and its Gram matrix is built from them in SLICOT's order
-    ``[Uf Up Yp Yf]`` (:mod:`._gram`) while the pulse's samples are still in cache. A pulse
+    ``[Uf Up Yp Yf]`` (with ``Uf``'s first block last, :func:`._gram.moesp_gram_into`) while
+    the pulse's samples are still in cache. A pulse
     with a non-finite sample, or products that overflow, has a non-finite Gram diagonal and
     is skipped before LAPACK sees it.
     Pulses are shared among numba's threads in ``n_runs`` contiguous runs (:mod:`socc._threads`).
@@ -35,17 +39,17 @@ def moesp_observability(first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk
     batch = first.shape[0]
     if n_runs == 1:  # no thread launch
         _observability_run(0, batch, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
-                           gamma, A, C, sv, valid, all_values)
+                           gamma, A, C, sv, valid, all_values, inputs, B, D, sigma)
         return
     for r in prange(n_runs):
         lo, hi = run_bounds(r, n_runs, batch)
         _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
-                           gamma, A, C, sv, valid, all_values)
+                           gamma, A, C, sv, valid, all_values, inputs, B, D, sigma)
 
 
 @njit(cache=True)
 def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
-                       gamma, A, C, sv, valid, all_values):
+                       gamma, A, C, sv, valid, all_values, inputs, B, D, sigma):
     """Pulses ``lo <= b < hi`` of :func:`moesp_observability`, one set of scratch arrays."""
     size = first.shape[1] * first.shape[2]
     ms, ls = m * s, l * s
@@ -70,7 +74,7 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
     info = np.zeros(1, np.int32)
     for b in range(lo, hi):
         _first_block_row(b, b + 1, u, y, 2 * s, first)
-        slicot_gram_into(first[b], u, y, b, n_columns, m, edges, grouped, work)
+        moesp_gram_into(first[b], u, y, b, n_columns, m, edges, grouped, work)
         ok = True
         for i in range(size):
             diagonal[i] = work[i, i]
@@ -133,3 +137,5 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
         A[b] = a
         C[b] = q[:l]
         valid[b] = True
+        if inputs:
+            inputs_and_noise(work, diagonal, q, a, C[b], m, l, s, n, n_columns, dsyrk, dpotrf, dtrsm, B[b], D[b], sigma[b])

@@ -201,21 +201,20 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
     return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
 
 
-def _moesp_observability(u, y, layout, s, m, l, n, all_singular_values=True):
-    """Compiled MOESP to gamma, A, C and the singular values (:mod:`._moesp_kernel`), with
-    the first Gram block row of every pulse."""
+def _moesp_observability(u, y, layout, s, m, l, n, all_singular_values=True, inputs=False):
+    """Compiled MOESP (:mod:`._moesp_kernel`): the first Gram block row of every pulse,
+    gamma, A, C, the singular values, and with ``inputs`` B, D and the noise covariance."""
     batch, ls, c = u.shape[0], l * s, m + l
     columns = u.shape[-1] - 2 * s + 1
     first = np.empty((batch, 2 * s, c, c))
-    gamma = np.full((batch, ls, n), np.nan)
-    A = np.full((batch, n, n), np.nan)
-    C = np.full((batch, l, n), np.nan)
-    singular_values = np.full((batch, ls), np.nan)
+    nan = lambda *shape: np.full((batch,) + shape, np.nan)
+    gamma, A, C, singular_values = nan(ls, n), nan(n, n), nan(l, n), nan(ls)
+    B, D, sigma = (nan(n, m), nan(l, m), nan(n + l, n + l)) if inputs else (nan(0, 0),) * 3
     valid = np.zeros(batch, bool)
     moesp_observability(first, u, y, columns, m, l, s, n,
                         LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
-                        gamma, A, C, singular_values, valid, all_singular_values, runs(batch))
-    return first, gamma, A, C, singular_values, valid
+                        gamma, A, C, singular_values, valid, all_singular_values, inputs, B, D, sigma, runs(batch))
+    return first, gamma, A, C, singular_values, valid, B, D, sigma
 
 
 def _n4sid_observability(u, y, first, layout, s, m, l, n):
@@ -243,8 +242,8 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
     layout = _layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
     if method == "moesp":
-        first, gamma, A, C, singular_values, valid = _moesp_observability(
-            u, y, layout, s, m, l, n, all_singular_values)
+        first, gamma, A, C, singular_values, valid, B, D, sigma = _moesp_observability(
+            u, y, layout, s, m, l, n, all_singular_values, input_matrices)
     else:
         first = first_block_row(u, y, 2 * s)
     # a NaN or Inf sample makes the sums of its channel's products NaN or Inf: the zero-lag ones
@@ -252,26 +251,27 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
     products_ok = (np.isfinite(np.einsum("bii->bi", first[:, 0])).all(axis=1)
                    & np.isfinite(np.einsum("bii->bi", first[:, -1])).all(axis=1))
     finite = products_ok.copy()
-    if not products_ok.all():  # zeros in place of such pulses: no NaN reaches LAPACK (masked below)
+    if not products_ok.all():
         finite[~products_ok] = finite_pulses(u[~products_ok], y[~products_ok])  # else: overflow
-        u, y = np.where(products_ok[:, None, None], u, 0.0), np.where(products_ok[:, None, None], y, 0.0)
-        first = np.where(products_ok[:, None, None, None], first, 0.0)
-    if method == "moesp":
-        # B, D and the covariances read the natural order
-        gram = hankel_gram(u, y, 2 * s, first=first) if input_matrices else None
+    nan = lambda *shape: np.full((batch,) + shape, np.nan)
+    noise = None
+    if method == "moesp":  # the kernel skipped pulses with non-finite products
         valid &= products_ok
-        if not valid.all():  # a harmless finite basis for the batched steps below (NaN at the end)
-            gamma[~valid] = np.eye(l * s, n)
-            A[~valid] = 0.0
-            C[~valid] = gamma[~valid][:, :l]
+        if input_matrices and covariances:
+            sigma = 0.5 * (sigma + _t(sigma))
+            noise = (sigma[:, :n, :n], sigma[:, n:, n:], sigma[:, :n, n:])
+        elif not input_matrices:
+            B, D = nan(n, m), nan(l, m)
     else:
+        if not products_ok.all():  # zeros in place of such pulses: no NaN reaches LAPACK (masked below)
+            u, y = np.where(products_ok[:, None, None], u, 0.0), np.where(products_ok[:, None, None], y, 0.0)
+            first = np.where(products_ok[:, None, None, None], first, 0.0)
         gamma, A, C, singular_values, valid, gram = _n4sid_observability(u, y, first, layout, s, m, l, n)
         valid &= products_ok
-    nan = lambda *shape: np.full((batch,) + shape, np.nan)
-    if input_matrices:
-        B, D, noise = _input_and_noise(gram, layout, gamma, A, C, m, l, n_columns, covariances)
-    else:
-        B, D, noise = nan(n, m), nan(l, m), None
+        if input_matrices:
+            B, D, noise = _input_and_noise(gram, layout, gamma, A, C, m, l, n_columns, covariances)
+        else:
+            B, D = nan(n, m), nan(l, m)
     if noise is None:
         Q, Ry, S, K, innovation = nan(n, n), nan(l, l), nan(n, l), nan(n, l), nan(l, l)
     else:
