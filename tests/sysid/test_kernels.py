@@ -5,6 +5,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from socc.sysid import moesp
+from socc.sysid._cholesky import cholesky_rows, gram_of_columns
 from socc.sysid._dense import dominant_subspace, solve_small, symmetric_eigenvalues
 from socc.sysid._gram import finite_pulses, first_block_row, hankel_gram, moesp_gram_into
 from socc.sysid._lapack import LAPACK
@@ -46,6 +47,34 @@ def test_moesp_order_gram_equals_the_permuted_hankel_product(m, l, n_blocks, rng
         hankel = np.concatenate([w[b, :, j:j + columns].T for j in range(n_blocks)], axis=1)
         expected = (hankel.T @ hankel)[np.ix_(order, order)]
         assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("size, n_rows", [(80, 60), (23, 13), (9, 9), (12, 1)])
+def test_cholesky_rows_equal_lapacks_factor_and_solve(size, n_rows, rng):
+    """The leading rows of the upper factor, the later columns included (R12 = R11^-T G12),
+    for row counts that are not multiples of the four-pivot panels."""
+    x = rng.normal(size=(size, 3 * size))
+    gram = x @ x.T
+    work = gram.copy()
+    assert cholesky_rows(work, n_rows) == 0
+    upper = np.linalg.cholesky(gram).T
+    assert_allclose(np.triu(work[:n_rows]), upper[:n_rows], rtol=1e-10, atol=1e-12 * np.abs(upper).max())
+    block = upper[:n_rows, n_rows:]
+    if block.size:
+        out = np.empty((size - n_rows, size - n_rows))
+        gram_of_columns(work, 0, n_rows, n_rows, out, np.empty((size - n_rows, n_rows)))
+        assert_allclose(out, block.T @ block, rtol=1e-10, atol=1e-12 * np.abs(gram).max())
+
+
+def test_cholesky_rows_reports_the_first_pivot_that_is_not_positive(rng):
+    x = rng.normal(size=(10, 30))
+    gram = x @ x.T
+    gram[6, :] = gram[:, 6] = gram[2, :]  # row 6 repeats row 2: singular from pivot 6 on
+    gram[6, 6] = gram[2, 2] * (1 - 1e-3)  # and indefinite there
+    assert cholesky_rows(gram.copy(), 10) == 7
+    nan = np.eye(5)
+    nan[3, 3] = np.nan
+    assert cholesky_rows(nan, 5) == 4
 
 
 def test_finite_pulses_flags_only_the_bad_pulse(rng):

@@ -17,41 +17,52 @@ _FAST = {"reassoc", "contract"}  # vectorise reductions; NaN/Inf semantics are k
 
 @njit(cache=True, fastmath=_FAST)
 def _tridiagonalize(a, d, e):
-    """Householder reduction of symmetric ``a`` (overwritten) to diagonal d, subdiagonal e."""
+    """Householder reduction of symmetric ``a`` (overwritten) to diagonal d, subdiagonal e.
+
+    The loops run over views indexed from 0, which the compiler vectorises (an index like
+    ``a[i, j]`` with ``j`` from ``k + 1`` carries a negative-index test per element).
+    """
     n = a.shape[0]
     v = np.empty(n)
     p = np.empty(n)
     for k in range(n - 2):
+        lo = k + 1
+        m = n - lo
+        column = a[lo:, k]
         norm = 0.0
-        for i in range(k + 1, n):
-            norm += a[i, k] * a[i, k]
+        for i in range(m):
+            norm += column[i] * column[i]
         norm = np.sqrt(norm)
         d[k] = a[k, k]
         if norm == 0.0:
             e[k] = 0.0
             continue
-        alpha = -norm if a[k + 1, k] >= 0 else norm
+        alpha = -norm if column[0] >= 0 else norm
         e[k] = alpha
+        vs, ps = v[lo:], p[lo:]
+        for i in range(m):
+            vs[i] = column[i]
+        vs[0] -= alpha
         vv = 0.0
-        for i in range(k + 1, n):
-            v[i] = a[i, k]
-        v[k + 1] -= alpha
-        for i in range(k + 1, n):
-            vv += v[i] * v[i]
+        for i in range(m):
+            vv += vs[i] * vs[i]
         beta = 2.0 / vv
         vp = 0.0
-        for i in range(k + 1, n):
+        for i in range(m):
+            row = a[lo + i, lo:]
             s = 0.0
-            for j in range(k + 1, n):
-                s += a[i, j] * v[j]
-            p[i] = beta * s
-            vp += v[i] * p[i]
+            for j in range(m):
+                s += row[j] * vs[j]
+            ps[i] = beta * s
+            vp += vs[i] * ps[i]
         half = 0.5 * beta * vp
-        for i in range(k + 1, n):
-            p[i] -= half * v[i]
-        for i in range(k + 1, n):
-            for j in range(k + 1, n):
-                a[i, j] -= v[i] * p[j] + p[i] * v[j]
+        for i in range(m):
+            ps[i] -= half * vs[i]
+        for i in range(m):  # a <- H a H, the symmetric rank-2 update
+            row = a[lo + i, lo:]
+            vi, pi = vs[i], ps[i]
+            for j in range(m):
+                row[j] -= vi * ps[j] + pi * vs[j]
     if n >= 2:
         d[n - 2] = a[n - 2, n - 2]
         e[n - 2] = a[n - 1, n - 2]
@@ -89,26 +100,32 @@ def small_matmul(a, b, out):
             out[i, j] = s
 
 
+@njit(cache=True, inline="always", fastmath=_FAST)
+def _dot(x, y):
+    """``x . y`` of two contiguous views indexed from 0 (vectorised: no negative-index test)."""
+    acc = 0.0
+    for i in range(x.shape[0]):
+        acc += x[i] * y[i]
+    return acc
+
+
 @njit(cache=True, fastmath=_FAST)
 def _orthonormalize(q):
-    """Modified Gram-Schmidt twice on the columns of q (size, n); False if rank-deficient."""
-    size, n = q.shape
+    """Modified Gram-Schmidt twice on the rows of q (n, size); False if rank-deficient."""
+    n, size = q.shape
     for j in range(n):
+        row = q[j]
         for _ in range(2):
             for i in range(j):
-                dot = 0.0
+                dot = _dot(q[i], row)
+                other = q[i]
                 for r in range(size):
-                    dot += q[r, i] * q[r, j]
-                for r in range(size):
-                    q[r, j] -= dot * q[r, i]
-        norm = 0.0
-        for r in range(size):
-            norm += q[r, j] * q[r, j]
-        norm = np.sqrt(norm)
+                    row[r] -= dot * other[r]
+        norm = np.sqrt(_dot(row, row))
         if not norm > 1e-300:
             return False
         for r in range(size):
-            q[r, j] /= norm
+            row[r] /= norm
     return True
 
 
@@ -163,37 +180,41 @@ def dominant_subspace(p, n, largest, max_iterations=400):
     with the largest diagonal; it converges at the rate ``lambda_(n+1) / lambda_n`` per step
     (a few steps when the order is clear), until the residual is below ``1e-14 lambda_n`` or
     stalls at the rounding floor (below ``1e-12 largest``, ``largest`` an upper bound of
-    ``lambda_1``). Returns the vectors, their eigenvalues and whether it converged.
+    ``lambda_1``). Returns the vectors, their eigenvalues and whether it converged. The
+    basis is kept as rows (n, size), so every product is a contiguous dot product.
     """
     size = p.shape[0]
-    q = np.empty((size, n))
+    q = np.empty((n, size))
     diag = np.empty(size)
     for i in range(size):
         diag[i] = p[i, i]
     start = np.argsort(-diag)
     for j in range(n):
-        for r in range(size):
-            q[r, j] = p[r, start[j]]
+        q[j] = p[start[j]]  # p is symmetric: row = column
     if not _orthonormalize(q):
         for j in range(n):
-            for r in range(size):
-                q[r, j] = 1.0 if r == start[j] else 0.0
-    z = np.empty((size, n))
+            q[j] = 0.0
+            q[j, start[j]] = 1.0
+    z = np.empty((n, size))
     t = np.empty((n, n))
     converged = False
     previous = np.inf
     for _ in range(max_iterations):
-        small_matmul(p, q, z)
-        small_matmul(q.T, z, t)
+        for j in range(n):
+            for r in range(size):
+                z[j, r] = _dot(p[r], q[j])
         smallest = np.inf
         for i in range(n):
+            for j in range(n):
+                t[i, j] = _dot(q[i], z[j])
             smallest = min(smallest, abs(t[i, i]))
         residual = 0.0
-        for r in range(size):
-            for j in range(n):
-                s = z[r, j]
+        for j in range(n):
+            zj = z[j]
+            for r in range(size):
+                s = zj[r]
                 for i in range(n):
-                    s -= q[r, i] * t[i, j]
+                    s -= q[i, r] * t[i, j]
                 residual += s * s
         residual = np.sqrt(residual)
         # converged relative to the smallest wanted eigenvalue (a weak direction is what the
@@ -207,8 +228,13 @@ def dominant_subspace(p, n, largest, max_iterations=400):
             break
     t = 0.5 * (t + t.T)
     values, vectors = _small_symmetric_eig(t)
-    rotated = np.empty((size, n))
-    small_matmul(q, vectors, rotated)
+    rotated = np.zeros((size, n))
+    for j in range(n):
+        for i in range(n):
+            c = vectors[i, j]
+            qi = q[i]
+            for r in range(size):
+                rotated[r, j] += qi[r] * c
     return rotated, values, converged
 
 

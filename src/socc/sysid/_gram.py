@@ -267,6 +267,20 @@ def moesp_gram_into(first, u, y, b, n, m, edges, grouped, target):
         _copy(grouped[g, n_in:], target[r, n_in:])
 
 
+@njit(cache=True, inline="always")
+def grouped_index(r, m, n_in):
+    """Index in the grouped order of index ``r`` of :func:`moesp_gram_into`'s order
+    (``n_in`` inputs in all, ``m`` per block)."""
+    half = n_in // 2
+    if r < half - m:
+        return r + half + m
+    if r < half:
+        return r + m
+    if r < n_in:
+        return r - half
+    return r
+
+
 @njit(cache=True, inline="always", boundscheck=False)
 def _copy(source, target):
     for k in range(source.shape[0]):

@@ -1,11 +1,13 @@
 """Compiled MOESP from the Gram matrix to ``A``, ``C`` and the singular values, per pulse.
 
 The steps of :func:`socc.sysid.moesp` after the Gram matrix, in one loop over the batch:
-the Cholesky factor of the ``[Uf Up Yp]`` rows (LAPACK ``dpotrf``), the ``Yf`` columns by a
-triangular solve (BLAS ``dtrsm``), ``P = blk' blk`` (BLAS ``dsyrk``) of the block ``R[Up Yp, Yf]`` (whose
-singular values SLICOT IB01AD reports), all eigenvalues of ``P`` and its ``n`` dominant
-eigenvectors (the extended observability matrix), and ``A`` from the shift equation. Pulses
-that fail a check get ``valid = False`` and NaN; nothing raises.
+the rows of the upper Cholesky factor that belong to ``[Uf Up Yp]``, their ``Yf`` columns
+included (:mod:`._cholesky`, one pass in place of LAPACK ``dpotrf`` + ``dtrsm``),
+``P = blk' blk`` of the block ``R[Up Yp, Yf]`` (whose singular values SLICOT IB01AD reports),
+all eigenvalues of ``P`` (:func:`._dense.symmetric_eigenvalues`) and its ``n`` dominant
+eigenvectors (the extended observability matrix), ``A`` from the shift equation, and on
+request ``B``, ``D`` and the noise covariances (:mod:`._moesp_inputs`). Pulses that fail a
+check get ``valid = False`` and NaN; nothing raises.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from numba import njit, prange
 
 from ._dense import dominant_subspace, small_matmul, solve_small, symmetric_eigenvalues
 from .._threads import run_bounds
+from ._cholesky import cholesky_rows, gram_of_columns
 from ._gram import _first_block_row, moesp_gram_into
 from ._moesp_inputs import inputs_and_noise
 
@@ -31,9 +34,8 @@ def moesp_observability(first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk
     Each pulse's lagged products are written to ``first (b, 2s, c, c)`` (the Gram matrix's
     first block row) and its Gram matrix is built from them in SLICOT's order
     ``[Uf Up Yp Yf]`` (with ``Uf``'s first block last, :func:`._gram.moesp_gram_into`) while
-    the pulse's samples are still in cache. A pulse
-    with a non-finite sample, or products that overflow, has a non-finite Gram diagonal and
-    is skipped before LAPACK sees it.
+    the pulse's samples are still in cache. A pulse with a non-finite sample, or products
+    that overflow, has a non-finite Gram diagonal and is skipped before any factorisation.
     Pulses are shared among numba's threads in ``n_runs`` contiguous runs (:mod:`socc._threads`).
     """
     batch = first.shape[0]
@@ -61,17 +63,7 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
     p = np.empty((ls, ls))
     gram_up = np.empty((n, n))
     cross = np.empty((n, n))
-    lower = np.array([ord("L")], np.int8)
-    right = np.array([ord("R")], np.int8)
-    trans = np.array([ord("T")], np.int8)
-    nonunit = np.array([ord("N")], np.int8)
-    n_rows = np.array([n_factor], np.int32)
-    n_cols = np.array([ls], np.int32)
-    lda = np.array([size], np.int32)
-    one = np.ones(1)
-    zero = np.zeros(1)
-    n_past = np.array([ms + ls], np.int32)
-    info = np.zeros(1, np.int32)
+    scratch = np.empty((ls, ms + ls))
     for b in range(lo, hi):
         _first_block_row(b, b + 1, u, y, 2 * s, first)
         moesp_gram_into(first[b], u, y, b, n_columns, m, edges, grouped, work)
@@ -85,8 +77,7 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
         # a relative jitter far below the data's precision keeps the factorisation defined
         for i in range(size):
             work[i, i] += 1e-13 * diagonal[i]
-        dpotrf(lower.ctypes, n_rows.ctypes, work.ctypes, lda.ctypes, info.ctypes)
-        if info[0] != 0:
+        if cholesky_rows(work, n_factor) != 0:
             continue
         # the input pivots measure the excitation: below 1e-6 of the column scale the data
         # do not determine the row space (no RF, constant signals)
@@ -95,15 +86,7 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
                 ok = False
         if not ok:
             continue
-        # R[:n_factor, n_factor:] = R11^-T G12: in the Fortran view B := B L^-T
-        dtrsm(right.ctypes, lower.ctypes, trans.ctypes, nonunit.ctypes, n_cols.ctypes, n_rows.ctypes,
-              one.ctypes, work.ctypes, lda.ctypes, work[0, n_factor:].ctypes, lda.ctypes)
-        # P = blk' blk: in the Fortran view blk' is the ls x (ms + ls) block at (n_factor, ms)
-        dsyrk(lower.ctypes, nonunit.ctypes, n_cols.ctypes, n_past.ctypes, one.ctypes,
-              work[ms, n_factor:].ctypes, lda.ctypes, zero.ctypes, p.ctypes, n_cols.ctypes)
-        for i in range(ls):
-            for j in range(i):
-                p[i, j] = p[j, i]
+        gram_of_columns(work, ms, n_factor, n_factor, p, scratch)  # P = blk' blk
         scale = 0.0
         for i in range(n_factor, size):
             scale += diagonal[i]
@@ -138,4 +121,4 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
         C[b] = q[:l]
         valid[b] = True
         if inputs:
-            inputs_and_noise(work, diagonal, q, a, C[b], m, l, s, n, n_columns, dsyrk, dpotrf, dtrsm, B[b], D[b], sigma[b])
+            inputs_and_noise(work, grouped, q, a, C[b], m, l, s, n, n_columns, dsyrk, dpotrf, dtrsm, B[b], D[b], sigma[b])

@@ -1,0 +1,92 @@
+"""Compiled Cholesky factor of the leading rows of one pulse's Gram matrix (80 x 80 and below).
+
+MOESP needs the rows of the upper factor ``R`` (``R'R = G``) that belong to ``[Uf Up Yp]``,
+including their ``Yf`` columns (``R12 = R11^-T G12``), and ``P = R12[Wp]' R12[Wp]``. LAPACK's
+``dpotrf`` + ``dtrsm`` + ``dsyrk`` do this in three calls whose blocking and dispatch cost
+more than the ~80,000 multiply-adds at these sizes. Here one right-looking pass over the C
+upper triangle does both factor and solve, four pivots at a time (each trailing row is read
+and written once per panel), every update a contiguous run the compiler vectorises. Checked
+against LAPACK in ``tests/sysid/test_kernels.py``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_FAST = {"reassoc", "contract"}  # vectorise; NaN/Inf semantics are kept
+
+
+@njit(cache=True, inline="always", fastmath=_FAST)
+def _minus_four(target, x, y, z, w, ax, ay, az, aw):
+    for j in range(target.shape[0]):
+        target[j] -= (ax * x[j] + ay * y[j]) + (az * z[j] + aw * w[j])
+
+
+@njit(cache=True, inline="always", fastmath=_FAST)
+def _minus_one(target, x, ax):
+    for j in range(target.shape[0]):
+        target[j] -= ax * x[j]
+
+
+@njit(cache=True, inline="always")
+def _pivot(a, k):
+    """Row ``k`` of the factor from its updated row; False where the pivot is not positive."""
+    d = a[k, k]
+    if not d > 0.0:  # also NaN
+        return False
+    r = np.sqrt(d)
+    a[k, k] = r
+    inv = 1.0 / r
+    row = a[k, k + 1:]
+    for j in range(row.shape[0]):
+        row[j] *= inv
+    return True
+
+
+@njit(cache=True, fastmath=_FAST)
+def cholesky_rows(a, n_rows):
+    """Rows ``0 <= k < n_rows`` of the upper factor of symmetric ``a`` (its C upper triangle
+    read, overwritten; columns up to ``a.shape[1]``). Returns 0, or ``k + 1`` for the first
+    pivot ``k`` that is not positive (as LAPACK's ``info``). The C lower triangle of the
+    first ``n_rows`` rows is overwritten with meaningless values."""
+    k = 0
+    while k + 4 <= n_rows:  # panels of four pivots: each trailing row read and written once
+        for t in range(4):
+            row = a[k + t, k + t:]
+            for prior in range(k, k + t):
+                _minus_one(row, a[prior, k + t:], a[prior, k + t])
+            if not _pivot(a, k + t):
+                return k + t + 1
+        x, y, z, w = a[k], a[k + 1], a[k + 2], a[k + 3]
+        for i in range(k + 4, n_rows):
+            j = i - i % 4  # from a multiple of 4: whole vectors (what it changes left of the diagonal is unused)
+            _minus_four(a[i, j:], x[j:], y[j:], z[j:], w[j:], x[i], y[i], z[i], w[i])
+        k += 4
+    while k < n_rows:  # the last one to three
+        if not _pivot(a, k):
+            return k + 1
+        for i in range(k + 1, n_rows):
+            _minus_one(a[i, i:], a[k, i:], a[k, i])
+        k += 1
+    return 0
+
+
+@njit(cache=True, fastmath=_FAST)
+def gram_of_columns(a, rows_from, rows_to, cols_from, out, scratch):
+    """``out = X' X`` with ``X = a[rows_from:rows_to, cols_from:]``, both triangles;
+    ``scratch`` at least ``(a.shape[1] - cols_from, rows_to - rows_from)``."""
+    width, depth = a.shape[1] - cols_from, rows_to - rows_from
+    for r in range(depth):
+        row = a[rows_from + r, cols_from:]
+        for i in range(width):
+            scratch[i, r] = row[i]
+    for i in range(width):
+        xi = scratch[i, :depth]
+        for j in range(i, width):
+            xj = scratch[j, :depth]
+            acc = 0.0
+            for r in range(depth):
+                acc += xi[r] * xj[r]
+            out[i, j] = acc
+            out[j, i] = acc
