@@ -24,6 +24,15 @@ def _minus_four(target, x, y, z, w, ax, ay, az, aw):
 
 
 @njit(cache=True, inline="always", fastmath=_FAST)
+def _minus_four_twice(t0, t1, x, y, z, w, a0, a1, a2, a3, b0, b1, b2, b3):
+    """Two trailing rows updated by the same four pivot rows, whose loads they share."""
+    for j in range(t0.shape[0]):
+        xj, yj, zj, wj = x[j], y[j], z[j], w[j]
+        t0[j] -= (a0 * xj + a1 * yj) + (a2 * zj + a3 * wj)
+        t1[j] -= (b0 * xj + b1 * yj) + (b2 * zj + b3 * wj)
+
+
+@njit(cache=True, inline="always", fastmath=_FAST)
 def _minus_one(target, x, ax):
     for j in range(target.shape[0]):
         target[j] -= ax * x[j]
@@ -59,8 +68,14 @@ def cholesky_rows(a, n_rows):
             if not _pivot(a, k + t):
                 return k + t + 1
         x, y, z, w = a[k], a[k + 1], a[k + 2], a[k + 3]
-        for i in range(k + 4, n_rows):
+        i = k + 4
+        while i + 2 <= n_rows:
             j = i - i % 4  # from a multiple of 4: whole vectors (what it changes left of the diagonal is unused)
+            _minus_four_twice(a[i, j:], a[i + 1, j:], x[j:], y[j:], z[j:], w[j:],
+                              x[i], y[i], z[i], w[i], x[i + 1], y[i + 1], z[i + 1], w[i + 1])
+            i += 2
+        if i < n_rows:
+            j = i - i % 4
             _minus_four(a[i, j:], x[j:], y[j:], z[j:], w[j:], x[i], y[i], z[i], w[i])
         k += 4
     while k < n_rows:  # the last one to three

@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit, prange
 
 from .._threads import run_bounds, runs
+from ._prefetch import prefetch_part
 
 __all__ = ["hankel_gram", "first_block_row", "finite_pulses", "upper_cholesky"]
 
@@ -119,7 +120,12 @@ def _first_block_row(lo, hi, u, y, n_blocks, out):
     n_samples = u.shape[2]
     c = u.shape[1] + y.shape[1]
     n = n_samples - n_blocks + 1
+    n_parts = ((c + 3) // 4) * c * ((n_blocks + 3) // 4)
     for b in range(lo, hi):
+        part = 0
+        ahead = min(b + 1, u.shape[0] - 1)  # the next pulse, prefetched a part per 4 x 4 block
+        u_next = u[ahead].reshape(u.shape[1] * n_samples)
+        y_next = y[ahead].reshape(y.shape[1] * n_samples)
         for a0 in range(0, c, 4):
             x0 = _channel(u, y, b, a0)[:n]
             x1 = _channel(u, y, b, min(a0 + 1, c - 1))[:n]
@@ -128,6 +134,10 @@ def _first_block_row(lo, hi, u, y, n_blocks, out):
             for e in range(c):
                 we = _channel(u, y, b, e)
                 for d0 in range(0, n_blocks, 4):
+                    if ahead > b:
+                        prefetch_part(u_next, part, n_parts)
+                        prefetch_part(y_next, part, n_parts)
+                    part += 1
                     j1, j2, j3 = min(d0 + 1, n_blocks - 1), min(d0 + 2, n_blocks - 1), min(d0 + 3, n_blocks - 1)
                     s = _lagged_block(x0, x1, x2, x3, we[d0:d0 + n], we[j1:j1 + n], we[j2:j2 + n], we[j3:j3 + n], n)
                     for i in range(min(4, c - a0)):
