@@ -4,9 +4,11 @@ MOESP needs the rows of the upper factor ``R`` (``R'R = G``) that belong to ``[U
 including their ``Yf`` columns (``R12 = R11^-T G12``), and ``P = R12[Wp]' R12[Wp]``. LAPACK's
 ``dpotrf`` + ``dtrsm`` + ``dsyrk`` do this in three calls whose blocking and dispatch cost
 more than the ~80,000 multiply-adds at these sizes. Here one right-looking pass over the C
-upper triangle does both factor and solve, four pivots at a time (each trailing row is read
-and written once per panel), every update a contiguous run the compiler vectorises. Checked
-against LAPACK in ``tests/sysid/test_kernels.py``.
+upper triangle does both factor and solve, in panels of four pivots: each trailing row is read
+and written once per panel, two rows per pass so that they share the loads of the pivot rows,
+every update a contiguous run from a multiple of 4 that the compiler vectorises. In the MOESP
+kernel (60 rows of 80, m = l = 2, s = 10) factor and ``P`` take 10-11.5 us against 14 us for
+``dpotrf`` + ``dtrsm`` + ``dsyrk``. Checked against LAPACK in ``tests/sysid/test_kernels.py``.
 """
 
 from __future__ import annotations
