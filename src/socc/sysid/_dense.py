@@ -101,7 +101,7 @@ def small_matmul(a, b, out):
 
 
 @njit(cache=True, inline="always", fastmath=_FAST)
-def _dot(x, y):
+def view_dot(x, y):
     """``x . y`` of two contiguous views indexed from 0 (vectorised: no negative-index test)."""
     acc = 0.0
     for i in range(x.shape[0]):
@@ -117,11 +117,11 @@ def _orthonormalize(q):
         row = q[j]
         for _ in range(2):
             for i in range(j):
-                dot = _dot(q[i], row)
+                dot = view_dot(q[i], row)
                 other = q[i]
                 for r in range(size):
                     row[r] -= dot * other[r]
-        norm = np.sqrt(_dot(row, row))
+        norm = np.sqrt(view_dot(row, row))
         if not norm > 1e-300:
             return False
         for r in range(size):
@@ -202,11 +202,11 @@ def dominant_subspace(p, n, largest, max_iterations=400):
     for _ in range(max_iterations):
         for j in range(n):
             for r in range(size):
-                z[j, r] = _dot(p[r], q[j])
+                z[j, r] = view_dot(p[r], q[j])
         smallest = np.inf
         for i in range(n):
             for j in range(n):
-                t[i, j] = _dot(q[i], z[j])
+                t[i, j] = view_dot(q[i], z[j])
             smallest = min(smallest, abs(t[i, i]))
         residual = 0.0
         for j in range(n):

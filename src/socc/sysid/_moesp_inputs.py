@@ -22,19 +22,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._dense import solve_small
+from ._dense import solve_small, view_dot
 from ._gram import grouped_index
 
 _FAST = {"reassoc", "contract"}  # vectorise reductions; NaN/Inf semantics are kept
-
-
-@njit(cache=True, inline="always", fastmath=_FAST)
-def _dot(x, y):
-    """``x . y`` of two contiguous views indexed from 0 (vectorised: no negative-index test)."""
-    acc = 0.0
-    for i in range(x.shape[0]):
-        acc += x[i] * y[i]
-    return acc
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -80,10 +71,10 @@ def inputs_and_noise(work, grouped, q, a, c, m, l, s, n, n_columns, dsyrk, dpotr
     f = np.zeros((n + l, size))
     for i in range(ms, n_factor):
         for k in range(n):
-            m1[k, i] = _dot(q_t[k], theta[i - ms])
+            m1[k, i] = view_dot(q_t[k], theta[i - ms])
     for i in range(now, n_next):
         for k in range(n):
-            f[k, i] = _dot(up_pinv[k], theta_next[i - now])
+            f[k, i] = view_dot(up_pinv[k], theta_next[i - now])
     for i in range(ms, n_factor):
         for k in range(n):
             acc = 0.0
@@ -106,7 +97,7 @@ def inputs_and_noise(work, grouped, q, a, c, m, l, s, n, n_columns, dsyrk, dpotr
     fg = np.empty((m, n + l))
     for k in range(n + l):
         for j in range(m):
-            fg[j, k] = _dot(f[k, now:n_next], gu[j, now:n_next])
+            fg[j, k] = view_dot(f[k, now:n_next], gu[j, now:n_next])
     coefficients = solve_small(gu[:, now:ms].copy(), fg)  # [B; D]' = G[u_s, u_s]^-1 (F G[:, u_s])'
     for k in range(n + l):
         for j in range(m):
@@ -120,9 +111,9 @@ def inputs_and_noise(work, grouped, q, a, c, m, l, s, n, n_columns, dsyrk, dpotr
     for r in range(n_next):
         lo = max(r, now)
         for k in range(n + l):
-            z[k, r] = _dot(f[k, lo:n_next], work[r, lo:n_next])
+            z[k, r] = view_dot(f[k, lo:n_next], work[r, lo:n_next])
     for i in range(n + l):
         for j in range(i + 1):
-            sigma[i, j] = _dot(z[i], z[j]) / n_columns
+            sigma[i, j] = view_dot(z[i], z[j]) / n_columns
             sigma[j, i] = sigma[i, j]
     return True

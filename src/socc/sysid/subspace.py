@@ -14,7 +14,8 @@ by Cholesky as SLICOT's ALG = 'C'):
 
 ``B``, ``D`` and the noise covariances then come from the state sequences
 ``X_i = Gamma^+ O_i`` and ``X_(i+1) = Gamma_up^+ O_(i+1)`` (Van Overschee & De Moor 1996,
-alg. 2), evaluated through the Gram matrix without forming them: with ``A``, ``C`` fixed,
+alg. 2), evaluated without forming them (MOESP: from the kernel's Cholesky factor,
+:mod:`._moesp_inputs`; N4SID: through the Gram matrix, here): with ``A``, ``C`` fixed,
 ``B`` and ``D`` solve ``[X_(i+1) - A X_i; Y_i - C X_i] = [B; D] U_i`` by least squares and the
 residuals give ``Q``, ``S``, ``Ry``; ``K`` follows from the filter Riccati equation.
 """
@@ -209,7 +210,7 @@ def _moesp_observability(u, y, layout, s, m, l, n, all_singular_values=True, inp
     first = np.empty((batch, 2 * s, c, c))
     nan = lambda *shape: np.full((batch,) + shape, np.nan)
     gamma, A, C, singular_values = nan(ls, n), nan(n, n), nan(l, n), nan(ls)
-    B, D, sigma = (nan(n, m), nan(l, m), nan(n + l, n + l)) if inputs else (nan(0, 0),) * 3
+    B, D, sigma = nan(n, m), nan(l, m), nan(n + l, n + l) if inputs else nan(0, 0)  # filled with inputs
     valid = np.zeros(batch, bool)
     moesp_observability(first, u, y, columns, m, l, s, n,
                         LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
@@ -260,8 +261,6 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
         if input_matrices and covariances:
             sigma = 0.5 * (sigma + _t(sigma))
             noise = (sigma[:, :n, :n], sigma[:, n:, n:], sigma[:, :n, n:])
-        elif not input_matrices:
-            B, D = nan(n, m), nan(l, m)
     else:
         if not products_ok.all():  # zeros in place of such pulses: no NaN reaches LAPACK (masked below)
             u, y = np.where(products_ok[:, None, None], u, 0.0), np.where(products_ok[:, None, None], y, 0.0)
