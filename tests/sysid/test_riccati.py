@@ -5,6 +5,7 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.linalg import solve_discrete_are
 
+from socc.errors import IdentificationError
 from socc.sysid import kalman_gain
 
 
@@ -47,3 +48,13 @@ def test_leading_axes_and_broadcasting(rng):
     K, P, innovation = kalman_gain(np.broadcast_to(A, (3, 4, 2, 2)), C, Q, R, S)
     assert K.shape == (3, 4, 2, 2) and P.shape == (3, 4, 2, 2) and innovation.shape == (3, 4, 2, 2)
     assert_allclose(K[2, 3], kalman_gain(A, C, Q, R, S)[0], rtol=1e-12)
+
+
+def test_inconsistent_shapes_are_named(rng):
+    A, C, Q, R, S = _random_system(rng, 2, 2)
+    with pytest.raises(IdentificationError, match="S is"):
+        kalman_gain(A, C, Q, R, S.T[:1])
+    with pytest.raises(IdentificationError, match="do not broadcast"):
+        kalman_gain(np.broadcast_to(A, (3, 2, 2)), np.broadcast_to(C, (4, 2, 2)), Q, R, S)
+    with pytest.raises(IdentificationError, match="at least 2 axes"):
+        kalman_gain(A, C, Q, R, S[0])

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ..errors import IdentificationError
 from ._dense import small_matmul, solve_small
 
 __all__ = ["kalman_gain"]
@@ -31,11 +32,23 @@ def kalman_gain(A, C, Q, R, S, max_iterations: int = 60, tolerance: float = 1e-1
     innovation : ndarray (..., l, l)
         ``C P C' + R``.
 
-    Entries without a stabilising solution (``A - K C`` not stable) get NaN in ``K`` and ``P``.
+    Entries without a stabilising solution (``A - K C`` not stable) get NaN in ``K`` and ``P``;
+    matrices of inconsistent shapes raise IdentificationError.
     """
     arrays = [np.asarray(x, float) for x in (A, C, Q, R, S)]
-    batch = np.broadcast_shapes(*(x.shape[:-2] for x in arrays))
+    if any(x.ndim < 2 for x in arrays):
+        raise IdentificationError("kalman_gain needs matrices: A, C, Q, R, S with at least 2 axes")
     n, l = arrays[0].shape[-1], arrays[1].shape[-2]
+    expected = {"A": (n, n), "C": (l, n), "Q": (n, n), "R": (l, l), "S": (n, l)}
+    for (name, shape), x in zip(expected.items(), arrays):
+        if x.shape[-2:] != shape:
+            raise IdentificationError(f"{name} is {x.shape[-2:]} where A is {(n, n)} and C {(l, n)}: "
+                                      f"expected {name} shaped (..., {shape[0]}, {shape[1]})")
+    try:
+        batch = np.broadcast_shapes(*(x.shape[:-2] for x in arrays))
+    except ValueError:
+        raise IdentificationError("the leading (batch) axes of A, C, Q, R, S do not broadcast: "
+                                  + ", ".join(str(x.shape) for x in arrays)) from None
     flat = [np.ascontiguousarray(np.broadcast_to(x, batch + x.shape[-2:]).reshape((-1,) + x.shape[-2:]))
             for x in arrays]
     count = flat[0].shape[0]
