@@ -6,7 +6,7 @@ from numpy.testing import assert_allclose
 
 from socc.sysid import moesp
 from socc.sysid._cholesky import cholesky_rows, gram_of_columns
-from socc.sysid._dense import dominant_subspace, solve_small, symmetric_eigenvalues
+from socc.sysid._dense import _symmetric_eig_2, dominant_subspace, solve_small, symmetric_eigenvalues
 from socc.sysid._gram import finite_pulses, first_block_row, hankel_gram, moesp_gram_into
 from socc.sysid._lapack import LAPACK
 
@@ -75,6 +75,15 @@ def test_cholesky_rows_reports_the_first_pivot_that_is_not_positive(rng):
     nan = np.eye(5)
     nan[3, 3] = np.nan
     assert cholesky_rows(nan, 5) == 4
+
+
+@pytest.mark.parametrize("a, b, c", [(1.0, 0.5, -2.0), (3.0, 0.0, 1.0), (1.0, 0.0, 3.0), (2.0, 1e-9, 2.0), (0.0, 1.0, 0.0)])
+def test_two_by_two_eigenpairs_in_closed_form(a, b, c):
+    values, vectors = _symmetric_eig_2(a, b, c)
+    t = np.array([[a, b], [b, c]])
+    assert_allclose(values, np.linalg.eigvalsh(t)[::-1], atol=1e-15)
+    assert_allclose(t @ vectors, vectors * values, atol=1e-15)
+    assert_allclose(vectors.T @ vectors, np.eye(2), atol=1e-15)
 
 
 def test_finite_pulses_flags_only_the_bad_pulse(rng):

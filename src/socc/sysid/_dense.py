@@ -77,16 +77,23 @@ def symmetric_eigenvalues(a, dsterf):
     Householder tridiagonalisation here, then LAPACK's root-free QL (``dsterf``).
     """
     n = a.shape[0]
-    work = a.copy()
-    d = np.empty(n)
-    e = np.empty(n)
+    out = np.empty(n)
+    symmetric_eigenvalues_into(a, dsterf, np.empty((n, n)), np.empty((2, n)), out)
+    return out
+
+
+@njit(cache=True)
+def symmetric_eigenvalues_into(a, dsterf, work, scratch, out):
+    """:func:`symmetric_eigenvalues` into ``out (n,)`` with caller's scratch ``work (n, n)``,
+    ``scratch (2, n)`` (no allocation in a pulse loop)."""
+    n = a.shape[0]
+    work[:, :] = a
+    d, e = scratch[0], scratch[1]
     _tridiagonalize(work, d, e)
-    size = np.array([n], np.int32)
-    info = np.zeros(1, np.int32)
-    dsterf(size.ctypes, d.ctypes, e.ctypes, info.ctypes)
-    if info[0] != 0:
-        d[:] = np.nan
-    return d[::-1].copy()
+    ints = np.array([n, 0], np.int32)
+    dsterf(ints[0:1].ctypes, d.ctypes, e.ctypes, ints[1:2].ctypes)
+    for i in range(n):
+        out[i] = d[n - 1 - i] if ints[1] == 0 else np.nan
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -130,9 +137,35 @@ def _orthonormalize(q):
 
 
 @njit(cache=True)
+def _symmetric_eig_2(a, b, c):
+    """Eigenvalues (descending) and orthonormal vectors (columns) of ``[[a, b], [b, c]]``."""
+    values = np.empty(2)
+    vectors = np.empty((2, 2))
+    if b == 0.0:
+        cs, sn = 1.0, 0.0
+    else:
+        theta = (c - a) / (2.0 * b)
+        tt = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+        cs = 1.0 / np.sqrt(tt * tt + 1.0)
+        sn = tt * cs
+    # the rotation [[cs, sn], [-sn, cs]] diagonalises: a - tt b and c + tt b
+    first, second = (a - sn / cs * b, c + sn / cs * b) if b != 0.0 else (a, c)
+    if first >= second:
+        values[0], values[1] = first, second
+        vectors[0, 0], vectors[1, 0], vectors[0, 1], vectors[1, 1] = cs, -sn, sn, cs
+    else:
+        values[0], values[1] = second, first
+        vectors[0, 0], vectors[1, 0], vectors[0, 1], vectors[1, 1] = sn, cs, cs, -sn
+    return values, vectors
+
+
+@njit(cache=True)
 def _small_symmetric_eig(t):
-    """Cyclic Jacobi on a small symmetric matrix: eigenvalues (descending) and vectors."""
+    """Cyclic Jacobi on a small symmetric matrix: eigenvalues (descending) and vectors
+    (for 2 x 2 the one rotation in closed form)."""
     n = t.shape[0]
+    if n == 2:
+        return _symmetric_eig_2(t[0, 0], t[0, 1], t[1, 1])
     a = t.copy()
     v = np.eye(n)
     for _ in range(50):

@@ -4,7 +4,7 @@ The steps of :func:`socc.sysid.moesp` after the Gram matrix, in one loop over th
 the rows of the upper Cholesky factor that belong to ``[Uf Up Yp]``, their ``Yf`` columns
 included (:mod:`._cholesky`, one pass in place of LAPACK ``dpotrf`` + ``dtrsm``),
 ``P = blk' blk`` of the block ``R[Up Yp, Yf]`` (whose singular values SLICOT IB01AD reports),
-all eigenvalues of ``P`` (:func:`._dense.symmetric_eigenvalues`) and its ``n`` dominant
+all eigenvalues of ``P`` (:func:`._dense.symmetric_eigenvalues_into`) and its ``n`` dominant
 eigenvectors (the extended observability matrix), ``A`` from the shift equation, and on
 request ``B``, ``D`` and the noise covariances (:mod:`._moesp_inputs`). Pulses that fail a
 check get ``valid = False`` and NaN; nothing raises.
@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ._dense import dominant_subspace, small_matmul, solve_small, symmetric_eigenvalues
+from ._dense import dominant_subspace, small_matmul, solve_small, symmetric_eigenvalues_into
 from .._threads import run_bounds
 from ._cholesky import cholesky_rows, gram_of_columns
 from ._gram import _first_block_row, moesp_gram_into
@@ -64,6 +64,7 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
     gram_up = np.empty((n, n))
     cross = np.empty((n, n))
     scratch = np.empty((ls, ms + ls))
+    eig, eig_work, eig_scratch = np.empty(ls), np.empty((ls, ls)), np.empty((2, ls))
     for b in range(lo, hi):
         _first_block_row(b, b + 1, u, y, 2 * s, first)
         moesp_gram_into(first[b], u, y, b, n_columns, m, edges, grouped, work)
@@ -91,7 +92,7 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
         for i in range(n_factor, size):
             scale += diagonal[i]
         if all_values:
-            eig = symmetric_eigenvalues(p, dsterf)
+            symmetric_eigenvalues_into(p, dsterf, eig_work, eig_scratch, eig)
             largest = eig[0]
         else:  # the trace bounds the largest eigenvalue within a factor ls
             largest = 0.0
