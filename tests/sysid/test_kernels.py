@@ -27,7 +27,7 @@ def test_gram_equals_the_explicit_hankel_product(m, l, n_blocks, rng):
         assert_allclose(got[b], expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
 
 
-@pytest.mark.parametrize("m, l, n_blocks", [(2, 2, 20), (1, 2, 6), (3, 1, 8), (2, 3, 10)])
+@pytest.mark.parametrize("m, l, n_blocks", [(2, 2, 20), (1, 2, 6), (3, 1, 8), (2, 3, 10), (2, 2, 2)])
 def test_moesp_order_gram_equals_the_permuted_hankel_product(m, l, n_blocks, rng):
     """The Gram matrix the MOESP kernel factorises, in SLICOT's order [Uf Up Yp Yf] with
     Uf's blocks s+1, ..., 2s-1, s."""
@@ -43,7 +43,7 @@ def test_moesp_order_gram_equals_the_permuted_hankel_product(m, l, n_blocks, rng
              for j in group[0] for ch in group[1]]
     for b in range(2):
         got = np.full((size, size), np.nan)
-        moesp_gram_into(first[b], u, y, b, columns, m, np.zeros((2, size)), np.empty((size, size)), got)
+        moesp_gram_into(first[b], u, y, b, columns, m, np.zeros((2, size)), got)
         hankel = np.concatenate([w[b, :, j:j + columns].T for j in range(n_blocks)], axis=1)
         expected = (hankel.T @ hankel)[np.ix_(order, order)]
         assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())

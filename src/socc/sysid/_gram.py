@@ -199,12 +199,6 @@ def _shifted_step(row, previous, tail, head, start, shift, stop, t_row, h_row):
         r[k] = p[k] + t_row * t[k] - h_row * h[k]
 
 
-@njit(cache=True, inline="always")
-def _grouped(j, ch, m, l, n_blocks):
-    """Index of channel ``ch`` at shift ``j`` in the grouped order [inputs by shift, outputs by shift]."""
-    return j * m + ch if ch < m else n_blocks * m + j * l + ch - m
-
-
 @njit(cache=True, boundscheck=False)
 def natural_gram_into(first, u, y, b, n, edges, target):
     """Pulse ``b``'s Gram matrix in the natural order ``j c + ch``, whole, from its first block
@@ -230,19 +224,31 @@ def natural_gram_into(first, u, y, b, n, edges, target):
         _shifted_step(row, target[r - c], tail, head, c, c, size, tail[r], head[r])
 
 
+@njit(cache=True, inline="always")
+def _moesp_position(j, ch, m, l, s):
+    """Index of channel ``ch`` at shift ``j`` in :func:`moesp_gram_into`'s order."""
+    if ch >= m:
+        return 2 * m * s + j * l + ch - m   # Yp, Yf: outputs by shift
+    if j > s:
+        return (j - s - 1) * m + ch         # Uf's later blocks
+    if j == s:
+        return (s - 1) * m + ch             # u_s, last of Uf
+    return m * s + j * m + ch               # Up
+
+
 @njit(cache=True, boundscheck=False)
-def moesp_gram_into(first, u, y, b, n, m, edges, grouped, target):
+def moesp_gram_into(first, u, y, b, n, m, edges, target):
     """Pulse ``b``'s Gram matrix in MOESP's order, whole (:func:`natural_gram_into`), for an
     even number ``2s`` of blocks: SLICOT's ``[Uf Up Yp Yf]``, except that ``Uf`` holds its
     blocks as ``s+1, ..., 2s-1, s`` (the current input ``u_s`` last, where the regression for
     the next state sequence needs it; the span of ``Uf``, and so MOESP's projection, is the same).
 
-    The recursion runs in the grouped order ``[Up Uf Yp Yf]`` (scratch ``grouped``), where
-    every row is two contiguous runs (inputs, outputs) shifted by one block; the result
-    reorders the input groups, a copy of contiguous segments per row.
+    Each row follows from the row one block before by the recursion, in five contiguous runs
+    of columns (within each run a block's predecessor is a fixed distance away).
     """
     n_blocks, c = first.shape[0], first.shape[1]
     l = c - m
+    s = n_blocks // 2
     size = n_blocks * c
     n_in = n_blocks * m
     half = n_in // 2
@@ -250,51 +256,29 @@ def moesp_gram_into(first, u, y, b, n, m, edges, grouped, target):
     for a in range(c):
         x = _channel(u, y, b, a)
         for i in range(1, n_blocks):
-            g = _grouped(i, a, m, l, n_blocks)
-            tail[g] = x[n + i - 1]
-            head[g] = x[i - 1]
+            k = _moesp_position(i, a, m, l, s)
+            tail[k] = x[n + i - 1]
+            head[k] = x[i - 1]
     for a in range(c):
-        row = grouped[_grouped(0, a, m, l, n_blocks)]
+        row = target[_moesp_position(0, a, m, l, s)]
         for d in range(n_blocks):
             for e in range(c):
-                row[_grouped(d, e, m, l, n_blocks)] = first[d, a, e]
+                row[_moesp_position(d, e, m, l, s)] = first[d, a, e]
     for i in range(1, n_blocks):
         for a in range(c):
-            g = _grouped(i, a, m, l, n_blocks)
-            row = grouped[g]
-            previous = grouped[_grouped(i - 1, a, m, l, n_blocks)]
-            for e in range(m):
-                row[e] = first[i, e, a]
+            r = _moesp_position(i, a, m, l, s)
+            row, previous = target[r], target[_moesp_position(i - 1, a, m, l, s)]
+            tr, hr = tail[r], head[r]
+            for e in range(m):  # block 0: T(i, 0) = T(0, i)'
+                row[half + e] = first[i, e, a]
             for e in range(l):
                 row[n_in + e] = first[i, m + e, a]
-            _shifted_step(row, previous, tail, head, m, m, n_in, tail[g], head[g])
-            _shifted_step(row, previous, tail, head, n_in + l, l, size, tail[g], head[g])
-    for g in range(size):
-        r = g + half if g < half else g - m if g < half + m else g - half - m if g < n_in else g
-        _copy(grouped[g, half + m:n_in], target[r, :half - m])
-        _copy(grouped[g, half:half + m], target[r, half - m:half])
-        _copy(grouped[g, :half], target[r, half:n_in])
-        _copy(grouped[g, n_in:], target[r, n_in:])
-
-
-@njit(cache=True, inline="always")
-def grouped_index(r, m, n_in):
-    """Index in the grouped order of index ``r`` of :func:`moesp_gram_into`'s order
-    (``n_in`` inputs in all, ``m`` per block)."""
-    half = n_in // 2
-    if r < half - m:
-        return r + half + m
-    if r < half:
-        return r + m
-    if r < n_in:
-        return r - half
-    return r
-
-
-@njit(cache=True, inline="always", boundscheck=False)
-def _copy(source, target):
-    for k in range(source.shape[0]):
-        target[k] = source[k]
+            if s > 1:
+                _shifted_step(row, previous, tail, head, 0, -(half - m), m, tr, hr)  # s+1 <- u_s
+                _shifted_step(row, previous, tail, head, m, m, half - m, tr, hr)     # Uf
+            _shifted_step(row, previous, tail, head, half - m, -half, half, tr, hr)  # u_s <- Up's last
+            _shifted_step(row, previous, tail, head, half + m, m, n_in, tr, hr)      # Up
+            _shifted_step(row, previous, tail, head, n_in + l, l, size, tr, hr)      # Yp, Yf
 
 
 def upper_cholesky(gram: np.ndarray, n_required: int | None = None, overwrite: bool = False):

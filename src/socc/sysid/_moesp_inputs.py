@@ -23,17 +23,16 @@ import numpy as np
 from numba import njit
 
 from ._dense import solve_small, view_dot
-from ._gram import grouped_index
 
 _FAST = {"reassoc", "contract"}  # vectorise reductions; NaN/Inf semantics are kept
 
 
 @njit(cache=True, fastmath=_FAST)
-def inputs_and_noise(work, grouped, q, a, c, m, l, s, n, n_columns, dsyrk, dpotrf, dtrsm, B, D, sigma):
+def inputs_and_noise(work, u_rows, q, a, c, m, l, s, n, n_columns, dsyrk, dpotrf, dtrsm, B, D, sigma):
     """Fill ``B (n, m)``, ``D (l, m)``, ``sigma (n + l, n + l)`` of one pulse. ``work`` is the
     kernel's factor (upper triangle, C order) up to row ``2ms + ls`` with ``R12`` beside it,
     in the order of :func:`._gram.moesp_gram_into` (``u_s`` the last ``m`` of ``Uf``);
-    ``grouped`` the whole Gram matrix in the grouped order."""
+    ``u_rows (m, size)`` the Gram matrix's rows of ``u_s`` (saved before the factorisation)."""
     size = work.shape[0]
     ms, ls = m * s, l * s
     n_factor = 2 * ms + ls
@@ -88,12 +87,7 @@ def inputs_and_noise(work, grouped, q, a, c, m, l, s, n, n_columns, dsyrk, dpotr
             f[n + k, i] -= acc
     for k in range(l):
         f[n + k, n_factor + k] += 1.0
-    # G[u_s, :] from the Gram matrix (f is zero before u_s and after y_s)
-    gu = np.empty((m, n_next))
-    for j in range(m):
-        source = grouped[grouped_index(now + j, m, 2 * ms)]
-        for i in range(n_next):
-            gu[j, i] = source[grouped_index(i, m, 2 * ms)]
+    gu = u_rows[:, :n_next]  # G[u_s, :]; f is zero before u_s and after y_s
     fg = np.empty((m, n + l))
     for k in range(n + l):
         for j in range(m):

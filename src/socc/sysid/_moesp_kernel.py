@@ -57,7 +57,7 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
     ms, ls = m * s, l * s
     n_factor = 2 * ms + ls
     work = np.empty((size, size))
-    grouped = np.empty((size, size))
+    u_rows = np.empty((m, size))  # the Gram rows of u_s, for B and D
     edges = np.zeros((2, size))
     diagonal = np.empty(size)
     p = np.empty((ls, ls))
@@ -67,7 +67,7 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
     eig, eig_work, eig_scratch = np.empty(ls), np.empty((ls, ls)), np.empty((2, ls))
     for b in range(lo, hi):
         _first_block_row(b, b + 1, u, y, 2 * s, first)
-        moesp_gram_into(first[b], u, y, b, n_columns, m, edges, grouped, work)
+        moesp_gram_into(first[b], u, y, b, n_columns, m, edges, work)
         ok = True
         for i in range(size):
             diagonal[i] = work[i, i]
@@ -75,6 +75,8 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
                 ok = False
         if not ok:
             continue
+        if inputs:
+            u_rows[:, :] = work[ms - m:ms]
         # a relative jitter far below the data's precision keeps the factorisation defined
         for i in range(size):
             work[i, i] += 1e-13 * diagonal[i]
@@ -122,4 +124,4 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
         C[b] = q[:l]
         valid[b] = True
         if inputs:
-            inputs_and_noise(work, grouped, q, a, C[b], m, l, s, n, n_columns, dsyrk, dpotrf, dtrsm, B[b], D[b], sigma[b])
+            inputs_and_noise(work, u_rows, q, a, C[b], m, l, s, n, n_columns, dsyrk, dpotrf, dtrsm, B[b], D[b], sigma[b])
