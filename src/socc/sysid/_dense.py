@@ -221,9 +221,17 @@ def dominant_subspace(p, n, largest, max_iterations=400):
     diag = np.empty(size)
     for i in range(size):
         diag[i] = p[i, i]
-    start = np.argsort(-diag)
-    for j in range(n):
-        q[j] = p[start[j]]  # p is symmetric: row = column
+    start = np.empty(n, np.int64)
+    for j in range(n):  # the n largest diagonal entries, by selection (no sort, no allocation)
+        best = -1
+        for i in range(size):
+            taken = False
+            for k in range(j):
+                taken = taken or start[k] == i
+            if not taken and (best < 0 or diag[i] > diag[best]):
+                best = i
+        start[j] = best
+        q[j] = p[best]  # p is symmetric: row = column
     if not _orthonormalize(q):
         for j in range(n):
             q[j] = 0.0
@@ -259,7 +267,9 @@ def dominant_subspace(p, n, largest, max_iterations=400):
         q[:, :] = z
         if not _orthonormalize(q):
             break
-    t = 0.5 * (t + t.T)
+    for i in range(n):
+        for j in range(i):
+            t[i, j] = t[j, i] = 0.5 * (t[i, j] + t[j, i])
     values, vectors = _small_symmetric_eig(t)
     rotated = np.zeros((size, n))
     for j in range(n):

@@ -105,18 +105,18 @@ def first_block_row(u, y, n_blocks):
 @njit(cache=True, parallel=True)
 def _first_block_rows(u, y, n_blocks, out, n_runs):
     if n_runs == 1:  # no thread launch
-        _first_block_row(0, u.shape[0], u, y, n_blocks, out)
+        _first_block_row(0, u.shape[0], u, y, n_blocks, out, 0)
         return
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, u.shape[0])
-        _first_block_row(lo, hi, u, y, n_blocks, out)
+        _first_block_row(lo, hi, u, y, n_blocks, out, 0)
 
 
 @njit(cache=True)
-def _first_block_row(lo, hi, u, y, n_blocks, out):
-    """``out[b, d, a, e] = sum_{k<N} w[b, a, k] w[b, e, k + d]`` for pulses ``lo <= b < hi``, in
-    blocks of 4 channels x 4 lags (the last block of each repeats its last channel/lag and
-    discards the copies)."""
+def _first_block_row(lo, hi, u, y, n_blocks, out, base):
+    """``out[b - base, d, a, e] = sum_{k<N} w[b, a, k] w[b, e, k + d]`` for pulses
+    ``lo <= b < hi``, in blocks of 4 channels x 4 lags (the last block of each repeats its last
+    channel/lag and discards the copies)."""
     n_samples = u.shape[2]
     c = u.shape[1] + y.shape[1]
     n = n_samples - n_blocks + 1
@@ -142,7 +142,7 @@ def _first_block_row(lo, hi, u, y, n_blocks, out):
                     s = _lagged_block(x0, x1, x2, x3, we[d0:d0 + n], we[j1:j1 + n], we[j2:j2 + n], we[j3:j3 + n], n)
                     for i in range(min(4, c - a0)):
                         for j in range(min(4, n_blocks - d0)):
-                            out[b, d0 + j, a0 + i, e] = s[4 * i + j]
+                            out[b - base, d0 + j, a0 + i, e] = s[4 * i + j]
 
 
 def hankel_gram(u: np.ndarray, y: np.ndarray, n_blocks: int, order: np.ndarray | None = None,

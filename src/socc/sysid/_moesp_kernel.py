@@ -23,7 +23,7 @@ from ._moesp_inputs import inputs_and_noise
 
 
 @njit(cache=True, parallel=True)
-def moesp_observability(first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+def moesp_observability(products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
                         gamma, A, C, sv, valid, all_values, inputs, B, D, sigma, n_runs):
     """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
     (pre-filled NaN / False). Without ``all_values`` only the ``n`` leading singular values
@@ -31,29 +31,32 @@ def moesp_observability(first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk
     ``inputs``, also ``B (b, n, m)``, ``D (b, l, m)`` and the noise covariance
     ``sigma (b, n + l, n + l)`` from the same factor (:mod:`._moesp_inputs`).
 
-    Each pulse's lagged products are written to ``first (b, 2s, c, c)`` (the Gram matrix's
-    first block row) and its Gram matrix is built from them in SLICOT's order
+    Each pulse's lagged products (the Gram matrix's first block row) are computed in a scratch
+    array, ``products_ok (b,)`` says whether they are finite, and the Gram matrix is built from
+    them in SLICOT's order
     ``[Uf Up Yp Yf]`` (with ``Uf``'s first block last, :func:`._gram.moesp_gram_into`) while
     the pulse's samples are still in cache. A pulse with a non-finite sample, or products
     that overflow, has a non-finite Gram diagonal and is skipped before any factorisation.
     Pulses are shared among numba's threads in ``n_runs`` contiguous runs (:mod:`socc._threads`).
     """
-    batch = first.shape[0]
+    batch = u.shape[0]
     if n_runs == 1:  # no thread launch
-        _observability_run(0, batch, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+        _observability_run(0, batch, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
                            gamma, A, C, sv, valid, all_values, inputs, B, D, sigma)
         return
     for r in prange(n_runs):
         lo, hi = run_bounds(r, n_runs, batch)
-        _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+        _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
                            gamma, A, C, sv, valid, all_values, inputs, B, D, sigma)
 
 
 @njit(cache=True)
-def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+def _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
                        gamma, A, C, sv, valid, all_values, inputs, B, D, sigma):
     """Pulses ``lo <= b < hi`` of :func:`moesp_observability`, one set of scratch arrays."""
-    size = first.shape[1] * first.shape[2]
+    c = m + l
+    size = 2 * s * c
+    first = np.empty((1, 2 * s, c, c))
     ms, ls = m * s, l * s
     n_factor = 2 * ms + ls
     work = np.empty((size, size))
@@ -66,8 +69,13 @@ def _observability_run(lo, hi, first, u, y, n_columns, m, l, s, n, dpotrf, dtrsm
     scratch = np.empty((ls, ms + ls))
     eig, eig_work, eig_scratch = np.empty(ls), np.empty((ls, ls)), np.empty((2, ls))
     for b in range(lo, hi):
-        _first_block_row(b, b + 1, u, y, 2 * s, first)
-        moesp_gram_into(first[b], u, y, b, n_columns, m, edges, work)
+        _first_block_row(b, b + 1, u, y, 2 * s, first, b)
+        ok = True  # the zero-lag products read the first N samples, the largest lag's the last
+        for a in range(c):
+            if not (np.isfinite(first[0, 0, a, a]) and np.isfinite(first[0, 2 * s - 1, a, a])):
+                ok = False
+        products_ok[b] = ok
+        moesp_gram_into(first[0], u, y, b, n_columns, m, edges, work)
         ok = True
         for i in range(size):
             diagonal[i] = work[i, i]

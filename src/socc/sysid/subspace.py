@@ -203,19 +203,19 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
 
 
 def _moesp_observability(u, y, layout, s, m, l, n, all_singular_values=True, inputs=False):
-    """Compiled MOESP (:mod:`._moesp_kernel`): the first Gram block row of every pulse,
-    gamma, A, C, the singular values, and with ``inputs`` B, D and the noise covariance."""
-    batch, ls, c = u.shape[0], l * s, m + l
+    """Compiled MOESP (:mod:`._moesp_kernel`): per pulse whether its lagged products are
+    finite, gamma, A, C, the singular values, and with ``inputs`` B, D and the noise covariance."""
+    batch, ls = u.shape[0], l * s
     columns = u.shape[-1] - 2 * s + 1
-    first = np.empty((batch, 2 * s, c, c))
+    products_ok = np.zeros(batch, bool)
     nan = lambda *shape: np.full((batch,) + shape, np.nan)
     gamma, A, C, singular_values = nan(ls, n), nan(n, n), nan(l, n), nan(ls)
     B, D, sigma = nan(n, m), nan(l, m), nan(n + l, n + l) if inputs else nan(0, 0)  # filled with inputs
     valid = np.zeros(batch, bool)
-    moesp_observability(first, u, y, columns, m, l, s, n,
+    moesp_observability(products_ok, u, y, columns, m, l, s, n,
                         LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
                         gamma, A, C, singular_values, valid, all_singular_values, inputs, B, D, sigma, runs(batch))
-    return first, gamma, A, C, singular_values, valid, B, D, sigma
+    return products_ok, gamma, A, C, singular_values, valid, B, D, sigma
 
 
 def _n4sid_observability(u, y, first, layout, s, m, l, n):
@@ -242,15 +242,15 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
     l, s, n = y.shape[1], int(block_rows), int(order)
     layout = _layout(s, m, l)
     n_columns = n_samples - 2 * s + 1
+    # a NaN or Inf sample makes the sums of its channel's products NaN or Inf: the zero-lag ones
+    # read the first n - 2s + 1 samples, the largest lag's the last, together all of them
     if method == "moesp":
-        first, gamma, A, C, singular_values, valid, B, D, sigma = _moesp_observability(
+        products_ok, gamma, A, C, singular_values, valid, B, D, sigma = _moesp_observability(
             u, y, layout, s, m, l, n, all_singular_values, input_matrices)
     else:
         first = first_block_row(u, y, 2 * s)
-    # a NaN or Inf sample makes the sums of its channel's products NaN or Inf: the zero-lag ones
-    # read the first n - 2s + 1 samples, the largest lag's the last, together all of them
-    products_ok = (np.isfinite(np.einsum("bii->bi", first[:, 0])).all(axis=1)
-                   & np.isfinite(np.einsum("bii->bi", first[:, -1])).all(axis=1))
+        products_ok = (np.isfinite(np.einsum("bii->bi", first[:, 0])).all(axis=1)
+                       & np.isfinite(np.einsum("bii->bi", first[:, -1])).all(axis=1))
     finite = products_ok.copy()
     if not products_ok.all():
         finite[~products_ok] = finite_pulses(u[~products_ok], y[~products_ok])  # else: overflow
