@@ -2,13 +2,14 @@
 
 import numpy as np
 import pytest
+import scipy.linalg
 from numpy.testing import assert_allclose
 
 from socc.sysid import moesp
 from socc.sysid._cholesky import cholesky_rows, gram_of_columns
 from socc.sysid._dense import _symmetric_eig_2, dominant_subspace, solve_small, symmetric_eigenvalues
 from socc.sysid._gram import finite_pulses, first_block_row, hankel_gram, moesp_gram_into
-from socc.sysid._lapack import LAPACK
+from socc.sysid._tridiagonal import tridiagonal_eigenvalues
 
 
 @pytest.mark.parametrize("m, l, n_blocks", [(2, 2, 20), (1, 2, 7), (3, 2, 6), (2, 3, 9)])
@@ -66,12 +67,15 @@ def test_cholesky_rows_equal_lapacks_factor_and_solve(size, n_rows, rng):
         assert_allclose(out, block.T @ block, rtol=1e-10, atol=1e-12 * np.abs(gram).max())
 
 
-def test_cholesky_rows_reports_the_first_pivot_that_is_not_positive(rng):
+@pytest.mark.parametrize("bad", [4, 5, 6, 7, 9])
+def test_cholesky_rows_reports_the_first_pivot_that_is_not_positive(rng, bad):
+    """At every position within a four-pivot panel, and in the rows after the last panel."""
     x = rng.normal(size=(10, 30))
     gram = x @ x.T
-    gram[6, :] = gram[:, 6] = gram[2, :]  # row 6 repeats row 2: singular from pivot 6 on
-    gram[6, 6] = gram[2, 2] * (1 - 1e-3)  # and indefinite there
-    assert cholesky_rows(gram.copy(), 10) == 7
+    gram[bad, :] = gram[:, bad] = gram[2, :]  # row `bad` repeats row 2: singular from there on
+    gram[bad, bad] = gram[2, 2] * (1 - 1e-3)  # and indefinite there
+    work = gram.copy()
+    assert cholesky_rows(work, 10) == bad + 1
     nan = np.eye(5)
     nan[3, 3] = np.nan
     assert cholesky_rows(nan, 5) == 4
@@ -97,8 +101,39 @@ def test_symmetric_eigenvalues_match_lapack_with_a_large_dynamic_range(rng):
     q, _ = np.linalg.qr(rng.normal(size=(20, 20)))
     values = np.concatenate([[3.0, 1.0], 1e-7 * rng.uniform(0.5, 2, 18)])
     p = (q * values) @ q.T
-    got = symmetric_eigenvalues(p, LAPACK.dsterf)
+    got = symmetric_eigenvalues(p)
     assert_allclose(got, np.sort(values)[::-1], atol=1e-14 * values.max())
+
+
+def _tridiagonal_cases(rng):
+    yield "random", rng.normal(size=20), rng.normal(size=19)
+    yield "graded", np.logspace(6, -9, 20), np.logspace(5, -10, 19)
+    yield "reverse graded", np.logspace(-9, 6, 20), np.logspace(-10, 5, 19)
+    yield "splits", rng.normal(size=12), np.array([1.0, 0, 2, 0, 0, 3, 1, 0, 1, 1, 0.0])
+    yield "repeated", np.ones(10), np.zeros(9)
+    yield "wilkinson", np.abs(np.arange(21) - 10.0), np.ones(20)
+    yield "huge", 1e200 * rng.normal(size=8), 1e200 * rng.normal(size=7)
+    yield "tiny", 1e-200 * rng.normal(size=8), 1e-200 * rng.normal(size=7)
+    yield "2 x 2", np.array([1.0, 3.0]), np.array([2.0])
+    yield "1 x 1", np.array([-4.0]), np.zeros(0)
+
+
+@pytest.mark.parametrize("case", range(10))
+def test_tridiagonal_ql_matches_lapack(rng, case):
+    name, d, e = list(_tridiagonal_cases(rng))[case]
+    expected = scipy.linalg.eigvalsh_tridiagonal(d, e, lapack_driver="sterf")[::-1]
+    out = np.empty(d.size)
+    assert tridiagonal_eigenvalues(d.copy(), np.append(e, 0.0), out), name
+    scale = max(np.abs(d).max(), np.abs(e).max(initial=0.0))
+    assert_allclose(out, expected, rtol=0, atol=1e-14 * scale, err_msg=name)
+
+
+def test_tridiagonal_ql_reports_non_finite_entries():
+    out = np.zeros(3)
+    assert not tridiagonal_eigenvalues(np.array([1.0, np.nan, 2.0]), np.array([1.0, 1.0, 0.0]), out)
+    assert np.isnan(out).all()
+    assert not tridiagonal_eigenvalues(np.ones(3), np.array([np.inf, 1.0, 0.0]), out)
+    assert tridiagonal_eigenvalues(np.zeros(3), np.zeros(3), out) and (out == 0).all()
 
 
 def test_dominant_subspace_spans_the_leading_eigenvectors(rng):

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ._tridiagonal import tridiagonal_eigenvalues
+
 _FAST = {"reassoc", "contract"}  # vectorise reductions; NaN/Inf semantics are kept
 
 
@@ -71,29 +73,25 @@ def _tridiagonalize(a, d, e):
 
 
 @njit(cache=True)
-def symmetric_eigenvalues(a, dsterf):
+def symmetric_eigenvalues(a):
     """Eigenvalues of symmetric ``a`` (not modified), descending; NaN if they do not converge.
 
-    Householder tridiagonalisation here, then LAPACK's root-free QL (``dsterf``).
+    Householder tridiagonalisation, then root-free QL (:mod:`._tridiagonal`).
     """
     n = a.shape[0]
     out = np.empty(n)
-    symmetric_eigenvalues_into(a, dsterf, np.empty((n, n)), np.empty((2, n)), out)
+    symmetric_eigenvalues_into(a, np.empty((n, n)), np.empty((2, n)), out)
     return out
 
 
 @njit(cache=True)
-def symmetric_eigenvalues_into(a, dsterf, work, scratch, out):
+def symmetric_eigenvalues_into(a, work, scratch, out):
     """:func:`symmetric_eigenvalues` into ``out (n,)`` with caller's scratch ``work (n, n)``,
-    ``scratch (2, n)`` (no allocation in a pulse loop)."""
-    n = a.shape[0]
+    ``scratch (2, n)`` (no allocation in a pulse loop). Returns False where it failed."""
     work[:, :] = a
     d, e = scratch[0], scratch[1]
     _tridiagonalize(work, d, e)
-    ints = np.array([n, 0], np.int32)
-    dsterf(ints[0:1].ctypes, d.ctypes, e.ctypes, ints[1:2].ctypes)
-    for i in range(n):
-        out[i] = d[n - 1 - i] if ints[1] == 0 else np.nan
+    return tridiagonal_eigenvalues(d, e, out)
 
 
 @njit(cache=True, fastmath=_FAST)

@@ -27,7 +27,6 @@ def _function(module, name, n_args):
 
 LAPACK = SimpleNamespace(
     dpotrf=_function("lapack", "dpotrf", 5),   # uplo, n, a, lda, info
-    dsterf=_function("lapack", "dsterf", 4),   # n, d, e, info
     dtrsm=_function("blas", "dtrsm", 11),      # side, uplo, transa, diag, m, n, alpha, a, lda, b, ldb
     dsyrk=_function("blas", "dsyrk", 10),      # uplo, trans, n, k, alpha, a, lda, beta, c, ldc
 )

@@ -23,7 +23,7 @@ from ._moesp_inputs import inputs_and_noise
 
 
 @njit(cache=True, parallel=True)
-def moesp_observability(products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+def moesp_observability(products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
                         gamma, A, C, sv, valid, all_values, inputs, B, D, sigma, n_runs):
     """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
     (pre-filled NaN / False). Without ``all_values`` only the ``n`` leading singular values
@@ -41,17 +41,17 @@ def moesp_observability(products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm,
     """
     batch = u.shape[0]
     if n_runs == 1:  # no thread launch
-        _observability_run(0, batch, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+        _observability_run(0, batch, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
                            gamma, A, C, sv, valid, all_values, inputs, B, D, sigma)
         return
     for r in prange(n_runs):
         lo, hi = run_bounds(r, n_runs, batch)
-        _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+        _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
                            gamma, A, C, sv, valid, all_values, inputs, B, D, sigma)
 
 
 @njit(cache=True)
-def _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk, dsterf,
+def _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
                        gamma, A, C, sv, valid, all_values, inputs, B, D, sigma):
     """Pulses ``lo <= b < hi`` of :func:`moesp_observability`, one set of scratch arrays."""
     c = m + l
@@ -102,7 +102,7 @@ def _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf,
         for i in range(n_factor, size):
             scale += diagonal[i]
         if all_values:
-            symmetric_eigenvalues_into(p, dsterf, eig_work, eig_scratch, eig)
+            symmetric_eigenvalues_into(p, eig_work, eig_scratch, eig)
             largest = eig[0]
         else:  # the trace bounds the largest eigenvalue within a factor ls
             largest = 0.0

@@ -213,7 +213,7 @@ def _moesp_observability(u, y, layout, s, m, l, n, all_singular_values=True, inp
     B, D, sigma = nan(n, m), nan(l, m), nan(n + l, n + l) if inputs else nan(0, 0)  # filled with inputs
     valid = np.zeros(batch, bool)
     moesp_observability(products_ok, u, y, columns, m, l, s, n,
-                        LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk, LAPACK.dsterf,
+                        LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk,
                         gamma, A, C, singular_values, valid, all_singular_values, inputs, B, D, sigma, runs(batch))
     return products_ok, gamma, A, C, singular_values, valid, B, D, sigma
 
