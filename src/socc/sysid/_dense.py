@@ -4,7 +4,7 @@ LAPACK through numpy costs more in call overhead, copies and workspace queries t
 arithmetic at these sizes (a 20 x 20 ``eigh`` ~28 us per matrix on the benchmark machine, of
 which OpenBLAS's blocked tridiagonalisation is most); these kernels run inside one compiled
 loop over the batch instead, with the bare LAPACK routines of :mod:`._lapack` where those win.
-Each is checked against numpy/LAPACK in ``tests/sysid/test_dense.py``.
+Each is checked against numpy/LAPACK in ``tests/sysid/test_kernels.py``.
 """
 
 from __future__ import annotations
@@ -21,8 +21,11 @@ _FAST = {"reassoc", "contract"}  # vectorise reductions; NaN/Inf semantics are k
 def _tridiagonalize(a, d, e):
     """Householder reduction of symmetric ``a`` (overwritten) to diagonal d, subdiagonal e.
 
-    The loops run over views indexed from 0, which the compiler vectorises (an index like
-    ``a[i, j]`` with ``j`` from ``k + 1`` carries a negative-index test per element).
+    Each step reads the reflector from row ``k`` (the matrix is symmetric and updated in
+    full: a contiguous row instead of a strided column), takes ``2 / v'v`` from the norm it
+    already has, and forms ``p = beta A v`` as a sum of rows (no per-row reduction). The loops
+    run over views indexed from 0, which the compiler vectorises (an index like ``a[i, j]``
+    with ``j`` from ``k + 1`` carries a negative-index test per element).
     """
     n = a.shape[0]
     v = np.empty(n)
@@ -30,32 +33,31 @@ def _tridiagonalize(a, d, e):
     for k in range(n - 2):
         lo = k + 1
         m = n - lo
-        column = a[lo:, k]
-        norm = 0.0
+        row_k = a[k, lo:]
+        norm2 = 0.0
         for i in range(m):
-            norm += column[i] * column[i]
-        norm = np.sqrt(norm)
+            norm2 += row_k[i] * row_k[i]
         d[k] = a[k, k]
-        if norm == 0.0:
+        if norm2 == 0.0:
             e[k] = 0.0
             continue
-        alpha = -norm if column[0] >= 0 else norm
+        norm = np.sqrt(norm2)
+        alpha = -norm if row_k[0] >= 0 else norm
         e[k] = alpha
-        vs, ps = v[lo:], p[lo:]
+        vs, ps = v[:m], p[:m]
         for i in range(m):
-            vs[i] = column[i]
+            vs[i] = row_k[i]
         vs[0] -= alpha
-        vv = 0.0
-        for i in range(m):
-            vv += vs[i] * vs[i]
-        beta = 2.0 / vv
-        vp = 0.0
+        beta = 1.0 / (norm2 + norm * abs(row_k[0]))  # 2 / v'v, as v'v = 2 norm (norm + |a_k,k+1|)
+        for j in range(m):
+            ps[j] = 0.0
         for i in range(m):
             row = a[lo + i, lo:]
-            s = 0.0
+            vi = beta * vs[i]
             for j in range(m):
-                s += row[j] * vs[j]
-            ps[i] = beta * s
+                ps[j] += vi * row[j]
+        vp = 0.0
+        for i in range(m):
             vp += vs[i] * ps[i]
         half = 0.5 * beta * vp
         for i in range(m):

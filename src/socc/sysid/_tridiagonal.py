@@ -8,8 +8,9 @@ Here the step is the same recurrence written with one division on the chain:
     num = p (alpha - sigma) - e_i gamma_old,   gamma = num / r,   p_new = num^2 / (r p)
 
 (``gamma^2 / c = (num / r)^2 r / p``). ``1 / r`` and ``1 / (r p)`` start together from
-``p``, and a step takes ~26 cycles instead of ~45: the MOESP singular values of a pulse
-(20 x 20) in ~4.5 against 6.5 us. The matrix is first scaled by a power of two (exact) to a
+``p``, and a step takes ~24 cycles instead of ~45. With the shift also taken from the squared
+off-diagonal directly, the MOESP singular values of a pulse (20 x 20, ~480 steps in ~40
+sweeps) take ~4.4 against 6.5 us in ``dsterf``. The matrix is first scaled by a power of two (exact) to a
 largest entry near 1, so ``r p`` stays in range. Checked against LAPACK in
 ``tests/sysid/test_kernels.py``.
 """
@@ -82,10 +83,12 @@ def _ql(d, e, max_sweeps):
             if sweeps == max_sweeps:
                 return False
             sweeps += 1
-            root = np.sqrt(e[l])  # the shift: eigenvalue of the leading 2 x 2 nearest d[l]
-            t = (d[l + 1] - d[l]) / (2.0 * root)
-            r = np.hypot(t, 1.0)
-            sigma = d[l] - root / (t + (r if t >= 0 else -r))
+            # the shift: the eigenvalue of the leading 2 x 2 nearest d[l], from the squared
+            # off-diagonal directly (LAPACK's form with sqrt(e), hypot and two divisions is
+            # the same number; this one has half the latency, and the scaling keeps it in range)
+            half = 0.5 * (d[l + 1] - d[l])
+            r = np.sqrt(half * half + e[l])
+            sigma = d[l] - e[l] / (half + (r if half >= 0 else -r))
             c, s = 1.0, 0.0
             gamma = d[m] - sigma
             p = gamma * gamma
