@@ -114,11 +114,13 @@ def _tridiagonal_cases(rng):
     yield "wilkinson", np.abs(np.arange(21) - 10.0), np.ones(20)
     yield "huge", 1e200 * rng.normal(size=8), 1e200 * rng.normal(size=7)
     yield "tiny", 1e-200 * rng.normal(size=8), 1e-200 * rng.normal(size=7)
+    yield "near overflow", 1e307 * rng.uniform(-1, 1, 8), 1e306 * rng.uniform(-1, 1, 7)
+    yield "subnormal", 1e-310 * rng.uniform(-1, 1, 8), 1e-310 * rng.uniform(-1, 1, 7)
     yield "2 x 2", np.array([1.0, 3.0]), np.array([2.0])
     yield "1 x 1", np.array([-4.0]), np.zeros(0)
 
 
-@pytest.mark.parametrize("case", range(10))
+@pytest.mark.parametrize("case", range(12))
 def test_tridiagonal_ql_matches_lapack(rng, case):
     name, d, e = list(_tridiagonal_cases(rng))[case]
     expected = scipy.linalg.eigvalsh_tridiagonal(d, e, lapack_driver="sterf")[::-1]
