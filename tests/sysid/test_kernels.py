@@ -44,10 +44,16 @@ def test_moesp_order_gram_equals_the_permuted_hankel_product(m, l, n_blocks, rng
              for j in group[0] for ch in group[1]]
     for b in range(2):
         got = np.full((size, size), np.nan)
-        moesp_gram_into(first[b], u, y, b, columns, m, np.zeros((2, size)), got)
+        moesp_gram_into(first[b], u, y, b, columns, m, np.zeros((2, size)), got, size)
         hankel = np.concatenate([w[b, :, j:j + columns].T for j in range(n_blocks)], axis=1)
         expected = (hankel.T @ hankel)[np.ix_(order, order)]
         assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+        full = size - l * s  # Yf's rows: the diagonal alone (what A and C need of them)
+        lean = np.full((size, size), np.nan)
+        moesp_gram_into(first[b], u, y, b, columns, m, np.zeros((2, size)), lean, full)
+        assert_allclose(lean[:full], expected[:full], rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+        assert_allclose(np.diag(lean)[full:], np.diag(expected)[full:], rtol=1e-12)
+        assert np.isnan(lean[full:][~np.eye(size, dtype=bool)[full:]]).all()
 
 
 @pytest.mark.parametrize("size, n_rows", [(80, 60), (23, 13), (9, 9), (12, 1)])

@@ -237,14 +237,16 @@ def _moesp_position(j, ch, m, l, s):
 
 
 @njit(cache=True, boundscheck=False)
-def moesp_gram_into(first, u, y, b, n, m, edges, target):
+def moesp_gram_into(first, u, y, b, n, m, edges, target, full_rows):
     """Pulse ``b``'s Gram matrix in MOESP's order, whole (:func:`natural_gram_into`), for an
     even number ``2s`` of blocks: SLICOT's ``[Uf Up Yp Yf]``, except that ``Uf`` holds its
     blocks as ``s+1, ..., 2s-1, s`` (the current input ``u_s`` last, where the regression for
     the next state sequence needs it; the span of ``Uf``, and so MOESP's projection, is the same).
 
     Each row follows from the row one block before by the recursion, in five contiguous runs
-    of columns (within each run a block's predecessor is a fixed distance away).
+    of columns (within each run a block's predecessor is a fixed distance away). Rows from
+    ``full_rows`` on (``Yf``'s, when only ``A`` and ``C`` are wanted) get their diagonal
+    alone, by the same recursion on the diagonal; the rest of those rows is left as it was.
     """
     n_blocks, c = first.shape[0], first.shape[1]
     l = c - m
@@ -267,8 +269,12 @@ def moesp_gram_into(first, u, y, b, n, m, edges, target):
     for i in range(1, n_blocks):
         for a in range(c):
             r = _moesp_position(i, a, m, l, s)
-            row, previous = target[r], target[_moesp_position(i - 1, a, m, l, s)]
+            before = _moesp_position(i - 1, a, m, l, s)
             tr, hr = tail[r], head[r]
+            if r >= full_rows:
+                target[r, r] = target[before, before] + tr * tr - hr * hr
+                continue
+            row, previous = target[r], target[before]
             for e in range(m):  # block 0: T(i, 0) = T(0, i)'
                 row[half + e] = first[i, e, a]
             for e in range(l):

@@ -75,7 +75,7 @@ def _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf,
             if not (np.isfinite(first[0, 0, a, a]) and np.isfinite(first[0, 2 * s - 1, a, a])):
                 ok = False
         products_ok[b] = ok
-        moesp_gram_into(first[0], u, y, b, n_columns, m, edges, work)
+        moesp_gram_into(first[0], u, y, b, n_columns, m, edges, work, size if inputs else n_factor)
         ok = True
         for i in range(size):
             diagonal[i] = work[i, i]
