@@ -10,7 +10,7 @@ separate row scalings and six row updates, each waiting for the last, cost twice
 then each trailing row is read and written once per panel, two rows per pass so that they
 share the loads of the pivot rows, every update a contiguous run from a multiple of 4 that the
 compiler vectorises. In the MOESP
-kernel (60 rows of 80, m = l = 2, s = 10) factor and ``P`` take 10-11.5 us against 14 us for
+kernel (60 rows of 80, m = l = 2, s = 10) factor and ``P`` take about 9 us against 14 us for
 ``dpotrf`` + ``dtrsm`` + ``dsyrk``. Checked against LAPACK in ``tests/sysid/test_kernels.py``.
 """
 

@@ -314,7 +314,7 @@ def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, cova
     all_singular_values : bool
         All ``l * block_rows`` singular values (default True, for choosing the order); False
         computes only the ``order`` leading ones (the rest NaN), which a per-pulse monitor of
-        the eigenvalues does not need (saves ~12 us per pulse).
+        the eigenvalues does not need (saves ~9 us per pulse).
 
     Returns
     -------
