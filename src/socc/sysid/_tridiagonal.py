@@ -127,25 +127,17 @@ def tridiagonal_eigenvalues(d, e, out):
     ok = np.isfinite(largest)
     if ok and largest > 0.0:
         exponent = math.frexp(largest)[1]  # scaled by 2^-exponent (exact): largest entry in [0.5, 1)
-        if abs(exponent) < 1000:  # one multiplication per entry (ldexp is a library call)
-            down = math.ldexp(1.0, -exponent)
-            for i in range(n):
-                d[i] *= down
-            for i in range(n - 1):
-                e[i] = (e[i] * down) ** 2
-        else:  # at the ends of the floating-point range, where 2^-exponent is not a number
-            for i in range(n):
-                d[i] = math.ldexp(d[i], -exponent)
-            for i in range(n - 1):
-                e[i] = math.ldexp(e[i], -exponent) ** 2
+        # one multiplication per entry (ldexp is a library call), except at the ends of the
+        # floating-point range, where 2^-exponent is not a number
+        fast = abs(exponent) < 1000
+        down, up = (math.ldexp(1.0, -exponent), math.ldexp(1.0, exponent)) if fast else (1.0, 1.0)
+        for i in range(n):
+            d[i] = d[i] * down if fast else math.ldexp(d[i], -exponent)
+        for i in range(n - 1):
+            e[i] = (e[i] * down if fast else math.ldexp(e[i], -exponent)) ** 2
         ok = _ql(d, e, 30 * n)
-        if abs(exponent) < 1000:
-            up = math.ldexp(1.0, exponent)
-            for i in range(n):
-                d[i] *= up
-        else:
-            for i in range(n):
-                d[i] = math.ldexp(d[i], exponent)
+        for i in range(n):
+            d[i] = d[i] * up if fast else math.ldexp(d[i], exponent)
     if not ok:
         out[:] = np.nan
         return False
