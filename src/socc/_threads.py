@@ -10,8 +10,7 @@ independent, so results do not depend on the number of threads (tested).
 Each parallel kernel therefore carries the same few lines (``if n_runs == 1`` call the run
 function directly, else ``prange`` over the runs), written out per kernel on purpose: one generic
 driver taking the run function as an argument, or built per function, is not reloaded from
-numba's disk cache (measured: ~0.4 s and ~0.6 s of compilation per kernel in every new process,
-against 0.08 s for all of ``identify`` now).
+numba's disk cache: it is compiled again in every new process.
 """
 
 from __future__ import annotations

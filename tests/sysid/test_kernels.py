@@ -148,7 +148,7 @@ def test_dominant_subspace_spans_the_leading_eigenvectors(rng):
     q, _ = np.linalg.qr(rng.normal(size=(20, 20)))
     values = np.concatenate([[2.0, 1.9, 0.5], 1e-3 * rng.uniform(size=17)])
     p = (q * values) @ q.T
-    basis, leading, converged = dominant_subspace(p, 3, values.max())
+    basis, leading, converged, residual = dominant_subspace(p, 3)
     assert converged
     assert_allclose(basis.T @ basis, np.eye(3), atol=1e-12)
     # the same span: the projector onto it equals the one onto the true eigenvectors
@@ -187,9 +187,22 @@ def test_dominant_subspace_resolves_a_weak_second_direction(rng):
     q, _ = np.linalg.qr(rng.normal(size=(20, 20)))
     values = np.concatenate([[3e6, 120.0], rng.uniform(0.01, 0.06, 18)])
     p = (q * values) @ q.T
-    basis, leading, converged = dominant_subspace(p, 2, values.max())
+    basis, leading, converged, residual = dominant_subspace(p, 2)
     assert converged
     assert np.abs(basis @ basis.T - q[:, :2] @ q[:, :2].T).max() < 1e-12
+    # the residual it reports bounds the subspace error through the gap (Davis-Kahan)
+    assert residual <= 1e-13 * values.max()
+
+
+def test_dominant_subspace_reports_a_gap_it_cannot_resolve(rng):
+    """lambda_3 / lambda_2 = 0.999: 40 steps cannot separate them. The iteration must say
+    so (the MOESP kernel then takes LAPACK's SVD), not return the vectors as converged."""
+    q, _ = np.linalg.qr(rng.normal(size=(20, 20)))
+    values = np.concatenate([[4.0, 1.0, 0.999], rng.uniform(0.01, 0.06, 17)])
+    p = (q * values) @ q.T
+    _, _, converged, residual = dominant_subspace(p, 2)
+    assert not converged
+    assert residual > 1e-13 * values.max()
 
 
 @pytest.mark.parametrize("n_samples", [1820, 1819, 7])

@@ -98,3 +98,35 @@ def test_a_non_finite_sample_anywhere_invalidates_only_its_pulse(position, rng):
     u[2, 0, position] = -np.inf
     model = moesp(u, y, order=2, block_rows=5, input_matrices=False)
     assert model.valid.tolist() == [True, False, False]
+
+
+def test_compiled_moesp_inputs_equal_the_numpy_state_sequence_path(rng):
+    """MOESP's B, D and noise covariances come from the kernel's Cholesky factor; N4SID's from
+    the same state-sequence equations through the Gram matrix with numpy. Given the same
+    observability matrix, A and C, the two must agree to rounding."""
+    from socc.sysid._gram import hankel_gram
+    from socc.sysid.subspace import _input_and_noise, _layout, _moesp_observability
+
+    m, l, s, n, n_samples = 2, 2, 6, 3, 900
+    u = rng.normal(size=(4, m, n_samples))
+    y = np.zeros((4, l, n_samples))
+    x = np.zeros((4, n))
+    A = np.array([[0.9, 0.2, 0.0], [-0.2, 0.9, 0.0], [0.0, 0.0, 0.5]])
+    B, C = rng.normal(size=(n, m)), rng.normal(size=(l, n))
+    for k in range(n_samples):
+        y[:, :, k] = x @ C.T + 0.1 * u[:, :, k]
+        x = x @ A.T + u[:, :, k] @ B.T + 0.05 * rng.normal(size=(4, n))
+    y += 0.05 * rng.normal(size=y.shape)
+    layout = _layout(s, m, l)
+    _, gamma, A_id, C_id, _, valid, _, B_c, D_c, sigma = _moesp_observability(
+        u, y, layout, s, m, l, n, 0.5, True, True)
+    assert valid.all()
+    gram = hankel_gram(u, y, 2 * s)
+    B_n, D_n, (Q, Ry, S) = _input_and_noise(gram, layout, gamma, A_id, C_id, m, l, n_samples - 2 * s + 1, True)
+    sigma = 0.5 * (sigma + np.swapaxes(sigma, -1, -2))
+    # the two paths round differently (triangular solves vs normal equations): 1e-8 relative
+    assert_allclose(B_c, B_n, rtol=1e-8, atol=1e-10 * np.abs(B_n).max())
+    assert_allclose(D_c, D_n, rtol=1e-8, atol=1e-10 * np.abs(D_n).max())
+    assert_allclose(sigma[:, :n, :n], Q, rtol=1e-7, atol=1e-10 * np.abs(Q).max())
+    assert_allclose(sigma[:, n:, n:], Ry, rtol=1e-7, atol=1e-10 * np.abs(Ry).max())
+    assert_allclose(sigma[:, :n, n:], S, rtol=1e-7, atol=1e-10 * np.abs(S).max())

@@ -1,8 +1,7 @@
 """Compiled inner loops of the cavity and station simulator (numba).
 
 Plain numpy cannot reach the simulator's speed target (100 pulses of a 32-cavity station
-per second): a sample-by-sample loop costs some 20 numpy calls per sample, i.e. about
-30 ms per pulse. The loops below are the same arithmetic compiled with numba; every
+per second): a sample-by-sample loop costs some 20 numpy calls per sample. The loops below are the same arithmetic compiled with numba; every
 argument is prepared (and every random number drawn) in Python by the caller.
 """
 

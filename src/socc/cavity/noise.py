@@ -1,11 +1,10 @@
 """Fast measurement noise: 16-bit quantiles of the standard normal distribution.
 
-Drawing normal numbers costs about 13 ns each with numpy's Generator, which alone would
-take half of the simulator's time budget (three channels x 32 cavities x 1820 samples per
-pulse). Measurement noise is instead drawn as ``Phi^-1((i + 1/2) / 65536)`` with ``i``
+Drawing normal numbers with numpy's Generator would take half of the simulator's time budget
+(three channels x 32 cavities x 1820 samples per pulse). Measurement noise is instead drawn as ``Phi^-1((i + 1/2) / 65536)`` with ``i``
 uniform on 16 bits taken from the Generator's raw output: a normal distribution
 quantised to 65536 levels and cut at +/-4.3 sigma, indistinguishable from a Gaussian
-for ADC noise (which is itself quantised) and about ten times cheaper.
+for ADC noise (which is itself quantised) and much cheaper.
 """
 
 from __future__ import annotations

@@ -3,8 +3,7 @@
 It computes what :func:`socc.detect.features.pulse_features` computes with numpy (the
 intra-pulse traces of the inverse cavity equation, their outlier-clipped weighted means over
 the pulse, its last quarter and the decay, the detuning step, the decay loaded Q and the glitch
-score) without materialising the traces, so a 32-cavity station pulse is scored in about a
-millisecond. Pulses with a probe glitch are left to the general path (they need the repair).
+score) without materialising the traces (timings: docs/benchmarks.md). Pulses with a probe glitch are left to the general path (they need the repair).
 """
 
 from __future__ import annotations

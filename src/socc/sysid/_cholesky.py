@@ -9,9 +9,8 @@ diagonal block is factored in scalars and its rows solved in one pass over the c
 separate row scalings and six row updates, each waiting for the last, cost twice as much);
 then each trailing row is read and written once per panel, two rows per pass so that they
 share the loads of the pivot rows, every update a contiguous run from a multiple of 4 that the
-compiler vectorises. In the MOESP
-kernel (60 rows of 80, m = l = 2, s = 10) factor and ``P`` take about 9 us against 14 us for
-``dpotrf`` + ``dtrsm`` + ``dsyrk``. Checked against LAPACK in ``tests/sysid/test_kernels.py``.
+compiler vectorises. It replaces ``dpotrf`` + ``dtrsm`` + ``dsyrk`` in the MOESP kernel
+because it is faster there (docs/benchmarks.md). Checked against LAPACK in ``tests/sysid/test_kernels.py``.
 """
 
 from __future__ import annotations

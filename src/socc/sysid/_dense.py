@@ -1,8 +1,7 @@
 """Compiled dense linear algebra for the small matrices of one pulse (80 x 80 and below).
 
 LAPACK through numpy costs more in call overhead, copies and workspace queries than in
-arithmetic at these sizes (a 20 x 20 ``eigh`` ~28 us per matrix on the benchmark machine, of
-which OpenBLAS's blocked tridiagonalisation is most); these kernels run inside one compiled
+arithmetic at these sizes (most of it OpenBLAS's blocked tridiagonalisation); these kernels run inside one compiled
 loop over the batch instead, with the bare LAPACK routines of :mod:`._lapack` where those win.
 Each is checked against numpy/LAPACK in ``tests/sysid/test_kernels.py``.
 """
@@ -206,15 +205,21 @@ def _small_symmetric_eig(t):
 
 
 @njit(cache=True, fastmath=_FAST)
-def dominant_subspace(p, n, largest, max_iterations=400):
+def dominant_subspace(p, n, max_iterations=40):
     """Orthonormal eigenvectors (size, n) of the ``n`` largest eigenvalues of symmetric ``p``.
 
     Subspace iteration with a Rayleigh-Ritz step, started from the ``n`` columns of ``p``
-    with the largest diagonal; it converges at the rate ``lambda_(n+1) / lambda_n`` per step
-    (a few steps when the order is clear), until the residual is below ``1e-14 lambda_n`` or
-    stalls at the rounding floor (below ``1e-12 largest``, ``largest`` an upper bound of
-    ``lambda_1``). Returns the vectors, their eigenvalues and whether it converged. The
-    basis is kept as rows (n, size), so every product is a contiguous dot product.
+    with the largest diagonal; it converges at the rate ``lambda_(n+1) / lambda_n`` per step.
+    It stops when the residual ``||P Q - Q T||_F`` is below ``1e-14 theta_n`` or, at its
+    rounding floor, stalls below ``1e-13 theta_1`` (``theta`` the Ritz values); the subspace
+    it returns is then within ``residual / (lambda_n - lambda_(n+1))`` of the exact one
+    (Davis-Kahan), which the caller adds to its error bound. A gap too small for that within ``max_iterations``
+    steps is reported as not converged: the caller must then use a direct method
+    (:mod:`._moesp_kernel` falls back to LAPACK's SVD), never the unconverged vectors.
+
+    Returns the vectors, their Ritz values (descending), whether it converged and the last
+    residual. The basis is kept as rows (n, size), so every product is a contiguous dot
+    product.
     """
     size = p.shape[0]
     q = np.empty((n, size))
@@ -239,16 +244,19 @@ def dominant_subspace(p, n, largest, max_iterations=400):
     z = np.empty((n, size))
     t = np.empty((n, n))
     converged = False
-    previous = np.inf
+    residual = np.inf
     for _ in range(max_iterations):
         for j in range(n):
             for r in range(size):
                 z[j, r] = view_dot(p[r], q[j])
+        top = 0.0
         smallest = np.inf
         for i in range(n):
             for j in range(n):
                 t[i, j] = view_dot(q[i], z[j])
+            top = max(top, t[i, i])
             smallest = min(smallest, abs(t[i, i]))
+        previous = residual
         residual = 0.0
         for j in range(n):
             zj = z[j]
@@ -259,11 +267,10 @@ def dominant_subspace(p, n, largest, max_iterations=400):
                 residual += s * s
         residual = np.sqrt(residual)
         # converged relative to the smallest wanted eigenvalue (a weak direction is what the
-        # second pole depends on), or stalled at the rounding floor ~ eps * lambda_1
-        if residual <= 1e-14 * smallest or (residual <= 1e-12 * largest and residual > 0.5 * previous):
+        # second pole depends on), or at the rounding floor ~ eps theta_1 where it stalls
+        if residual <= 1e-14 * smallest or (residual <= 1e-13 * top and residual > 0.5 * previous):
             converged = True
             break
-        previous = residual
         q[:, :] = z
         if not _orthonormalize(q):
             break
@@ -278,7 +285,7 @@ def dominant_subspace(p, n, largest, max_iterations=400):
             qi = q[i]
             for r in range(size):
                 rotated[r, j] += qi[r] * c
-    return rotated, values, converged
+    return rotated, values, converged, residual
 
 
 @njit(cache=True)

@@ -5,8 +5,13 @@ the rows of the upper Cholesky factor that belong to ``[Uf Up Yp]``, their ``Yf`
 included (:mod:`._cholesky`, one pass in place of LAPACK ``dpotrf`` + ``dtrsm``),
 ``P = blk' blk`` of the block ``R[Up Yp, Yf]`` (whose singular values SLICOT IB01AD reports),
 all eigenvalues of ``P`` (:func:`._dense.symmetric_eigenvalues_into`) and its ``n`` dominant
-eigenvectors (the extended observability matrix), ``A`` from the shift equation, and on
-request ``B``, ``D`` and the noise covariances (:mod:`._moesp_inputs`). Pulses that fail a
+eigenvectors (the extended observability matrix): by subspace iteration
+(:func:`._dense.dominant_subspace`) where the gap ``lambda_(n+1) / lambda_n`` lets it reach its
+rounding floor within 40 steps, else by LAPACK's SVD of the block itself (numba's
+``np.linalg.svd``); ``A`` from the shift equation, and on request ``B``, ``D`` and the noise
+covariances (:mod:`._moesp_inputs`). Each pulse gets an error bound, ``eps trace(G)`` (plus the
+iteration's residual, plus a regularisation where the plain Cholesky factorisation failed)
+over the eigen-gap of ``P``; above ``tolerance`` the pulse is not valid. Pulses that fail a
 check get ``valid = False`` and NaN; nothing raises.
 """
 
@@ -21,10 +26,12 @@ from ._cholesky import cholesky_rows, gram_of_columns
 from ._gram import _first_block_row, moesp_gram_into
 from ._moesp_inputs import inputs_and_noise
 
+_EPS = 2.220446049250313e-16
+
 
 @njit(cache=True, parallel=True)
 def moesp_observability(products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
-                        gamma, A, C, sv, valid, all_values, inputs, B, D, sigma, n_runs):
+                        gamma, A, C, sv, valid, bound, tolerance, all_values, inputs, B, D, sigma, n_runs):
     """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
     (pre-filled NaN / False). Without ``all_values`` only the ``n`` leading singular values
     are computed (the Ritz values of the subspace iteration), the rest stay NaN. With
@@ -42,17 +49,17 @@ def moesp_observability(products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm,
     batch = u.shape[0]
     if n_runs == 1:  # no thread launch
         _observability_run(0, batch, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
-                           gamma, A, C, sv, valid, all_values, inputs, B, D, sigma)
+                           gamma, A, C, sv, valid, bound, tolerance, all_values, inputs, B, D, sigma)
         return
     for r in prange(n_runs):
         lo, hi = run_bounds(r, n_runs, batch)
         _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
-                           gamma, A, C, sv, valid, all_values, inputs, B, D, sigma)
+                           gamma, A, C, sv, valid, bound, tolerance, all_values, inputs, B, D, sigma)
 
 
 @njit(cache=True)
 def _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
-                       gamma, A, C, sv, valid, all_values, inputs, B, D, sigma):
+                       gamma, A, C, sv, valid, bound, tolerance, all_values, inputs, B, D, sigma):
     """Pulses ``lo <= b < hi`` of :func:`moesp_observability`, one set of scratch arrays."""
     c = m + l
     size = 2 * s * c
@@ -85,11 +92,16 @@ def _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf,
             continue
         if inputs:
             u_rows[:, :] = work[ms - m:ms]
-        # a relative jitter far below the data's precision keeps the factorisation defined
-        for i in range(size):
-            work[i, i] += 1e-13 * diagonal[i]
+        jitter = 0.0
         if cholesky_rows(work, n_factor) != 0:
-            continue
+            # rank-deficient to rounding (noise-free data): factor again with a relative jitter
+            # far below the data's precision, which the error bound then counts
+            moesp_gram_into(first[0], u, y, b, n_columns, m, edges, work, size if inputs else n_factor)
+            jitter = 1e-13
+            for i in range(size):
+                work[i, i] += jitter * diagonal[i]
+            if cholesky_rows(work, n_factor) != 0:
+                continue
         # the input pivots measure the excitation: below 1e-6 of the column scale the data
         # do not determine the row space (no RF, constant signals)
         for i in range(2 * ms):
@@ -101,24 +113,68 @@ def _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf,
         scale = 0.0
         for i in range(n_factor, size):
             scale += diagonal[i]
-        if all_values:
-            symmetric_eigenvalues_into(p, eig_work, eig_scratch, eig)
-            largest = eig[0]
-        else:  # the trace bounds the largest eigenvalue within a factor ls
-            largest = 0.0
-            for i in range(ls):
-                largest += p[i, i]
-        if not (largest > 1e-20 * scale and np.isfinite(largest)):
+        trace_g = scale  # rounding of the Gram matrix is relative to its trace (error bound)
+        for i in range(n_factor):
+            trace_g += diagonal[i]
+        trace_p = 0.0
+        for i in range(ls):
+            trace_p += p[i, i]
+        if not (trace_p > 1e-20 * scale and np.isfinite(trace_p)):
             continue  # outputs that carry no response
-        q, leading, _ = dominant_subspace(p, n, largest)
+        # the n dominant eigenvectors of P: subspace iteration where the gap lets it reach its
+        # rounding floor in a few steps, else LAPACK's SVD of the block itself
+        direct = False
+        lam_next = np.nan
         if all_values:
-            for i in range(ls):
-                sv[b, i] = np.sqrt(max(eig[i], 0.0))
-        else:
-            if not leading[0] > 1e-20 * scale:
+            if not symmetric_eigenvalues_into(p, eig_work, eig_scratch, eig):
+                direct = True
+            else:
+                lam_next = max(eig[n], 0.0) if n < ls else 0.0
+                # (lambda_(n+1)/lambda_n)^k must reach 1e-13 within the iteration budget
+                direct = not lam_next <= 0.45 * eig[n - 1]
+        residual = 0.0
+        if not direct:
+            q, leading, converged, residual = dominant_subspace(p, n, 40)
+            if not all_values:  # the trace bounds lambda_(n+1) from above (all eigenvalues >= 0)
+                lam_next = trace_p
+                for i in range(n):
+                    lam_next -= leading[i]
+                lam_next = max(lam_next, 0.0)
+            lam_n = leading[n - 1]
+            direct = not (converged and lam_n > lam_next)
+            if not direct and ((_EPS + jitter) * trace_g + residual) > tolerance * (lam_n - lam_next) and not all_values:
+                direct = True  # the trace's bound may be loose: decide on the exact gap
+        if direct:
+            blk = work[ms:n_factor, n_factor:].copy()
+            _, values, vt = np.linalg.svd(blk, full_matrices=False)
+            if not np.all(np.isfinite(values)):
                 continue
-            for i in range(n):
-                sv[b, i] = np.sqrt(max(leading[i], 0.0))
+            q = np.ascontiguousarray(vt[:n].T)
+            for i in range(ls):
+                eig[i] = values[i] * values[i] if i < values.shape[0] else 0.0
+            lam_next = eig[n] if n < values.shape[0] else 0.0
+            leading = eig[:n].copy()
+            residual = 0.0
+            if all_values:
+                for i in range(ls):
+                    sv[b, i] = values[i] if i < values.shape[0] else 0.0
+        lam_n = leading[n - 1]
+        if not leading[0] > 1e-20 * scale:
+            continue
+        # first-order bound of the relative error of the subspace, hence of the eigenvalues of
+        # A: the Gram matrix's rounding (eps trace G, the formulation's own, SLICOT's ALG = 'C'
+        # alike) and the iteration's residual, over the eigen-gap of P
+        gap = lam_n - lam_next
+        bound[b] = ((_EPS + jitter) * trace_g + residual) / gap if gap > 0 else np.inf
+        if not direct or not all_values:
+            if all_values:
+                for i in range(ls):
+                    sv[b, i] = np.sqrt(max(eig[i], 0.0))
+            else:
+                for i in range(n):
+                    sv[b, i] = np.sqrt(max(leading[i], 0.0))
+        if not bound[b] <= tolerance:
+            continue  # the data do not determine the order-n subspace to the tolerance
         # shift equation Gamma_up A = Gamma_down by normal equations
         up = q[:ls - l]
         small_matmul(up.T, up, gram_up)

@@ -8,9 +8,8 @@ Here the step is the same recurrence written with one division on the chain:
     num = p (alpha - sigma) - e_i gamma_old,   gamma = num / r,   p_new = num^2 / (r p)
 
 (``gamma^2 / c = (num / r)^2 r / p``). ``1 / r`` and ``1 / (r p)`` start together from
-``p``, and a step takes ~24 cycles instead of ~45. With the shift also taken from the
-squared off-diagonal directly, the MOESP singular values of a pulse (20 x 20, ~480 steps in
-~40 sweeps) take ~4.4 us against 6.5 us in ``dsterf``. The matrix is first scaled by a power
+``p``, which shortens the step's dependency chain; the shift is taken from the squared
+off-diagonal directly (the speed against ``dsterf``: docs/benchmarks.md). The matrix is first scaled by a power
 of two (exact) to a largest entry near 1, so ``r p`` stays in range. Checked against LAPACK
 in ``tests/sysid/test_kernels.py``.
 """

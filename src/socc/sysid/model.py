@@ -34,11 +34,18 @@ class StateSpaceModel:
         ``x[k+1] = A x + B u + w``, ``y = C x + D u + v`` (SLICOT's Q, Ry, S).
     innovation_covariance : ndarray, shape (..., l, l)
     singular_values : ndarray, shape (..., l * block_rows)
-        Singular values that reveal the order.
+        Singular values that reveal the order (kept where ``valid`` is False because the
+        order is not determined by the data).
     sample_time : float
         Ts, s (1.0 for dimensionless data).
     valid : ndarray of bool, shape (...)
-        False where the data did not allow an identification (NaN in every result).
+        False where the data did not allow a trustworthy identification (NaN in every other
+        result).
+    error_bound : ndarray of float, shape (...), optional
+        First-order bound of the relative error of the identified subspace, hence of the
+        eigenvalues of ``A``, that the rounding of the data's Gram matrix allows:
+        ``eps trace(G) / (sigma_n^2 - sigma_(n+1)^2)``. Results above the identification's
+        ``tolerance`` are not valid.
     """
 
     A: np.ndarray
@@ -53,6 +60,7 @@ class StateSpaceModel:
     singular_values: np.ndarray
     sample_time: float = 1.0
     valid: np.ndarray | None = None
+    error_bound: np.ndarray | None = None
 
     @property
     def order(self) -> int:

@@ -9,8 +9,11 @@ by Cholesky as SLICOT's ALG = 'C'):
 * **MOESP** (PO-MOESP): the SVD of ``[R_24; R_34]`` (the part of ``Yf`` in the past data
   orthogonal to ``Uf``) gives the order and the extended observability matrix ``Gamma``;
   ``C`` is its first block row and ``A`` solves ``Gamma_up A = Gamma_down`` by least squares.
-  This reproduces SLICOT IB01AD/IB01BD (METH = 'M', ALG = 'C') exactly.
-* **N4SID**: the SVD of the oblique projection ``O = Yf /_Uf Wp`` gives ``Gamma = U_n S_n^(1/2)``.
+  This is SLICOT IB01AD/IB01BD's computation (METH = 'M', ALG = 'C'); the two agree to the
+  rounding they share, which :attr:`StateSpaceModel.error_bound` bounds.
+* **N4SID**: the SVD of the oblique projection ``O = Yf /_Uf Wp`` gives ``Gamma = U_n S_n^(1/2)``
+  (the unweighted N4SID, ``W1 = W2 = I``; SLICOT's IB01ND weights it with the projection
+  orthogonal to ``Uf``, so the two give different, equally consistent, estimates).
 
 ``B``, ``D`` and the noise covariances then come from the state sequences
 ``X_i = Gamma^+ O_i`` and ``X_(i+1) = Gamma_up^+ O_(i+1)`` (Van Overschee & De Moor 1996,
@@ -40,6 +43,16 @@ __all__ = ["moesp", "n4sid", "minimum_samples"]
 def minimum_samples(block_rows: int, n_inputs: int, n_outputs: int) -> int:
     """Fewest samples for ``block_rows``: ``2 (m + l + 1) s - 1`` (as SLICOT IB01AD)."""
     return 2 * (n_inputs + n_outputs + 1) * block_rows - 1
+
+
+def _tolerance(value) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise IdentificationError(f"tolerance must be a number, got {value!r}") from None
+    if not 0 < value < 1:
+        raise IdentificationError(f"tolerance must be in (0, 1), got {value!r}")
+    return value
 
 
 def _prepare(u, y, order, block_rows):
@@ -179,15 +192,17 @@ _CHUNK = 64  # pulses per internal step: temporaries stay small (page faults cos
 
 
 def _identify(u, y, order, block_rows, sample_time, covariances, method, input_matrices=True,
-              all_singular_values=True):
+              all_singular_values=True, tolerance=1e-6):
     u, y, batch_shape = _prepare(u, y, order, block_rows)
+    tolerance = _tolerance(tolerance)
     if u.shape[0] > _CHUNK:
         parts = [_identify_batch(u[s:s + _CHUNK], y[s:s + _CHUNK], order, block_rows, covariances, method,
-                                 input_matrices, all_singular_values) for s in range(0, u.shape[0], _CHUNK)]
+                                 input_matrices, all_singular_values, tolerance)
+                 for s in range(0, u.shape[0], _CHUNK)]
         results = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     else:
         results = _identify_batch(u, y, order, block_rows, covariances, method, input_matrices,
-                                  all_singular_values)
+                                  all_singular_values, tolerance)
     valid = results.pop("valid")
     finite = results.pop("finite")
     overflow = results.pop("overflow")
@@ -195,16 +210,26 @@ def _identify(u, y, order, block_rows, sample_time, covariances, method, input_m
         results[key] = value.reshape(batch_shape + value.shape[1:])
     valid = valid.reshape(batch_shape)
     if batch_shape == () and not valid:
-        reason = ("non-finite samples" if not finite[0] else
-                  "samples so large that their products overflow" if overflow[0] else
-                  "rank-deficient data (no excitation?)")
+        bound = float(results["error_bound"])
+        sv = results["singular_values"]
+        if not finite[0]:
+            reason = "non-finite samples"
+        elif overflow[0]:
+            reason = "samples so large that their products overflow"
+        elif np.isfinite(bound) and bound > tolerance or np.isinf(bound):
+            reason = (f"the order-{order} subspace is not determined to the tolerance {tolerance:g}: singular values "
+                      f"{sv[order - 1]:.6g} and {sv[order]:.6g} are too close for the rounding of the data (error "
+                      f"bound {bound:.3g}); choose another order or raise tolerance")
+        else:
+            reason = "rank-deficient data (no excitation?)"
         raise IdentificationError(f"cannot identify a model from these data: {reason}")
     return StateSpaceModel(**results, sample_time=float(sample_time), valid=valid)
 
 
-def _moesp_observability(u, y, layout, s, m, l, n, all_singular_values=True, inputs=False):
+def _moesp_observability(u, y, layout, s, m, l, n, tolerance, all_singular_values=True, inputs=False):
     """Compiled MOESP (:mod:`._moesp_kernel`): per pulse whether its lagged products are
-    finite, gamma, A, C, the singular values, and with ``inputs`` B, D and the noise covariance."""
+    finite, gamma, A, C, the singular values, the error bound, and with ``inputs`` B, D and the
+    noise covariance."""
     batch, ls = u.shape[0], l * s
     columns = u.shape[-1] - 2 * s + 1
     products_ok = np.zeros(batch, bool)
@@ -212,13 +237,15 @@ def _moesp_observability(u, y, layout, s, m, l, n, all_singular_values=True, inp
     gamma, A, C, singular_values = nan(ls, n), nan(n, n), nan(l, n), nan(ls)
     B, D, sigma = nan(n, m), nan(l, m), nan(n + l, n + l) if inputs else nan(0, 0)  # filled with inputs
     valid = np.zeros(batch, bool)
+    bound = np.full(batch, np.nan)
     moesp_observability(products_ok, u, y, columns, m, l, s, n,
                         LAPACK.dpotrf, LAPACK.dtrsm, LAPACK.dsyrk,
-                        gamma, A, C, singular_values, valid, all_singular_values, inputs, B, D, sigma, runs(batch))
-    return products_ok, gamma, A, C, singular_values, valid, B, D, sigma
+                        gamma, A, C, singular_values, valid, bound, float(tolerance), all_singular_values, inputs,
+                        B, D, sigma, runs(batch))
+    return products_ok, gamma, A, C, singular_values, valid, bound, B, D, sigma
 
 
-def _n4sid_observability(u, y, first, layout, s, m, l, n):
+def _n4sid_observability(u, y, first, layout, s, m, l, n, tolerance):
     """N4SID: the oblique projection's SVD through the Gram matrix (numpy, batched)."""
     ls, ms = l * s, m * s
     gram = hankel_gram(u, y, 2 * s, first=first)
@@ -232,12 +259,27 @@ def _n4sid_observability(u, y, first, layout, s, m, l, n):
     eigval, eigvec = np.linalg.eigh(0.5 * (product + _t(product)))
     singular_values = np.sqrt(np.maximum(eigval[:, ::-1], 0.0))
     valid &= singular_values[:, 0] > 1e-10 * output_scale  # outputs that carry no response
+    bound = _error_bound(gram, eigval[:, ::-1], n)
+    valid &= bound <= tolerance
     gamma = eigvec[:, :, ::-1][:, :, :n] * np.sqrt(singular_values[:, None, :n])
     A, C = _observability_to_ac(gamma, l)
-    return gamma, A, C, singular_values, valid, gram
+    return gamma, A, C, singular_values, valid, bound, gram
 
 
-def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices, all_singular_values=True):
+def _error_bound(gram, values, n):
+    """First-order bound of the relative error of the order-``n`` subspace (and so of the
+    eigenvalues of A) that the Gram matrix's rounding allows: ``eps trace(G) / (lambda_n -
+    lambda_(n+1))`` with ``lambda`` the eigenvalues (descending) of the matrix whose dominant
+    eigenvectors give the observability matrix. Infinite where the two are not separated."""
+    trace = np.einsum("bii->b", gram)
+    after = values[:, n] if values.shape[1] > n else np.zeros(values.shape[0])
+    gap = values[:, n - 1] - np.maximum(after, 0.0)
+    with np.errstate(all="ignore"):
+        return np.where(gap > 0, np.finfo(float).eps * trace / gap, np.inf)
+
+
+def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices, all_singular_values=True,
+                    tolerance=1e-6):
     batch, m, n_samples = u.shape
     l, s, n = y.shape[1], int(block_rows), int(order)
     layout = _layout(s, m, l)
@@ -245,8 +287,8 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
     # a NaN or Inf sample makes the sums of its channel's products NaN or Inf: the zero-lag ones
     # read the first n - 2s + 1 samples, the largest lag's the last, together all of them
     if method == "moesp":
-        products_ok, gamma, A, C, singular_values, valid, B, D, sigma = _moesp_observability(
-            u, y, layout, s, m, l, n, all_singular_values, input_matrices)
+        products_ok, gamma, A, C, singular_values, valid, bound, B, D, sigma = _moesp_observability(
+            u, y, layout, s, m, l, n, tolerance, all_singular_values, input_matrices)
     else:
         first = first_block_row(u, y, 2 * s)
         products_ok = (np.isfinite(np.einsum("bii->bi", first[:, 0])).all(axis=1)
@@ -265,7 +307,8 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
         if not products_ok.all():  # zeros in place of such pulses: no NaN reaches LAPACK (masked below)
             u, y = np.where(products_ok[:, None, None], u, 0.0), np.where(products_ok[:, None, None], y, 0.0)
             first = np.where(products_ok[:, None, None, None], first, 0.0)
-        gamma, A, C, singular_values, valid, gram = _n4sid_observability(u, y, first, layout, s, m, l, n)
+        gamma, A, C, singular_values, valid, bound, gram = _n4sid_observability(u, y, first, layout, s, m, l, n,
+                                                                                tolerance)
         valid &= products_ok
         if input_matrices:
             B, D, noise = _input_and_noise(gram, layout, gamma, A, C, m, l, n_columns, covariances)
@@ -281,17 +324,19 @@ def _identify_batch(u, y, order, block_rows, covariances, method, input_matrices
         valid &= np.all(np.isfinite(B), axis=(1, 2))
     results = dict(A=A, B=B, C=C, D=D, K=K, state_covariance=Q, output_covariance=Ry, cross_covariance=S,
                    innovation_covariance=innovation, singular_values=singular_values)
-    if not valid.all():
-        for value in results.values():
-            value[~valid] = np.nan
+    if not valid.all():  # the singular values stay: they say why an order is not determined
+        for name, value in results.items():
+            if name != "singular_values":
+                value[~valid] = np.nan
     results["valid"] = valid
+    results["error_bound"] = np.where(products_ok, bound, np.nan)
     results["finite"] = finite
     results["overflow"] = finite & ~products_ok
     return results
 
 
 def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, covariances=True,
-          all_singular_values=True) -> StateSpaceModel:
+          all_singular_values=True, tolerance=1e-6) -> StateSpaceModel:
     """PO-MOESP subspace identification, batched over leading axes.
 
     Parameters
@@ -308,20 +353,36 @@ def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, cova
         Ts, s; used for continuous-time eigenvalues.
     input_matrices : bool
         Estimate B and D (default True); without them only A, C and the singular values
-        (all the eigenvalue residuals need) are computed, about twice as fast.
+        (all the eigenvalue residuals need) are computed.
     covariances : bool
         Estimate Q, Ry, S and the Kalman gain K (default True; needs input_matrices).
     all_singular_values : bool
         All ``l * block_rows`` singular values (default True, for choosing the order); False
         computes only the ``order`` leading ones (the rest NaN), which a per-pulse monitor of
-        the eigenvalues does not need (saves ~9 us per pulse).
+        the eigenvalues does not need.
+    tolerance : float
+        Largest accepted :attr:`StateSpaceModel.error_bound` (default 1e-6): a data set whose
+        order-``order`` subspace the rounding of its Gram matrix leaves less certain than this
+        is flagged invalid, not returned as a guess.
 
     Returns
     -------
     StateSpaceModel
-        With the batch's leading shape. Entries whose data are non-finite or rank-deficient
-        are NaN with ``valid`` False; for a single (unbatched) data set this raises
-        IdentificationError instead.
+        With the batch's leading shape. Entries whose data are non-finite or rank-deficient,
+        or whose error bound exceeds ``tolerance``, are NaN with ``valid`` False (their
+        singular values and error bound are kept: they tell why); for a single (unbatched)
+        data set this raises IdentificationError instead, naming the reason.
+
+    Notes
+    -----
+    The ``order`` dominant right singular vectors of the PO-MOESP block ``R[Up Yp, Yf]`` of
+    the Cholesky factor are the dominant eigenvectors of ``P = blk' blk``. They come from
+    subspace iteration on ``P`` where the eigen-gap lets it reach its rounding floor in a few
+    steps (the cavity case), and from LAPACK's SVD of the block itself otherwise (near-equal
+    singular values); the iteration's residual enters the error bound, so no unconverged
+    vector is ever used. The eigenvalues of ``A`` equal SLICOT's (IB01AD/IB01BD, METH = 'M',
+    ALG = 'C') to about the error bound, which is the rounding both share
+    (``tests/sysid/test_subspace_slicot.py``, docs/benchmarks.md).
 
     References
     ----------
@@ -343,15 +404,20 @@ def moesp(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, cova
     0.9
     """
     return _identify(u, y, order, block_rows, sample_time, covariances and input_matrices, "moesp", input_matrices,
-                     all_singular_values)
+                     all_singular_values, tolerance)
 
 
-def n4sid(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, covariances=True) -> StateSpaceModel:
+def n4sid(u, y, *, order, block_rows, sample_time=1.0, input_matrices=True, covariances=True,
+          tolerance=1e-6) -> StateSpaceModel:
     """N4SID subspace identification (unweighted oblique projection), batched; see :func:`moesp`.
+
+    The subspace comes from LAPACK's symmetric eigensolver (numpy ``eigh``) of the oblique
+    projection's product; ``tolerance`` bounds the error bound as in :func:`moesp`.
 
     References
     ----------
     P. Van Overschee, B. De Moor, "N4SID: subspace algorithms for the identification of
     combined deterministic-stochastic systems", Automatica 30 (1994) 75-93.
     """
-    return _identify(u, y, order, block_rows, sample_time, covariances and input_matrices, "n4sid", input_matrices)
+    return _identify(u, y, order, block_rows, sample_time, covariances and input_matrices, "n4sid", input_matrices,
+                     True, tolerance)
