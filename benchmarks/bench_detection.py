@@ -37,10 +37,10 @@ def simulate_batch(config, scenario, n_pulses, rng):
 def run(spec, batch, truth, rng):
     method, _, evaluator = spec.partition(":")
     # warm-up: numba's compilation (a cold cache) is not part of the detection rate
-    Detector(method, rng=np.random.default_rng(0)).fit(batch).score(batch.select(slice(REFERENCE, REFERENCE + 2)))
+    Detector(method, rng=np.random.default_rng(0)).fit(batch).decide(batch.select(slice(REFERENCE, REFERENCE + 2)))
     start = time.perf_counter()
     detector = Detector(method, evaluator or "threshold", rng=rng).fit(batch)
-    decisions = detector.score(batch.select(slice(REFERENCE, None)))
+    decisions = detector.decide(batch.select(slice(REFERENCE, None)))
     elapsed = time.perf_counter() - start
     label = truth.label[REFERENCE:]
     score = score_decisions(label, decisions.alarm, decisions.score, decisions.status)

@@ -199,7 +199,7 @@ def station_latency(batch):
 
     detector = Detector(reference_pulses=min(50, batch.n_pulses)).fit(batch)
     methods = ("physics", "inverse", "subspace", "detector")
-    quick_run = lambda method: ((lambda: detector.score(one)) if method == "detector"
+    quick_run = lambda method: ((lambda: detector.decide(one)) if method == "detector"
                                 else (lambda: identify(one, method, fits=False)))
     # round-robin over the methods, many rounds: a slow spell of the VM then hits all of them
     quick = _interleaved_rates({m: (quick_run(m), 1) for m in methods}, rounds=40)

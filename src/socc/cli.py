@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._signals import deferred
 from .errors import SoccError
 
 EXIT_OK, EXIT_USAGE, EXIT_INTERRUPTED = 0, 2, 130
@@ -51,6 +52,16 @@ def _cavity_count(text):
     return value
 
 
+def _positive_number(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
 def _fraction(text):
     try:
         value = float(text)
@@ -85,11 +96,9 @@ def _simulate_chunks(args, progress=None):
 
 
 def cmd_simulate(args) -> int:
-    from .io import record
+    from .io import check_output, record
 
-    output = Path(args.output)
-    if output.exists() and not args.overwrite:
-        raise _UsageError(f"socc simulate: error: {output} exists; pass --overwrite to replace it")
+    output = check_output(args.output, overwrite=args.overwrite, what="archive")
     with _progress(args.pulses, "simulate") as bar:
         config, chunks = _simulate_chunks(args)
         n = record(chunks, output, overwrite=args.overwrite, progress=bar.update)
@@ -109,6 +118,13 @@ def cmd_info(args) -> int:
               f"({info.n_samples / info.sample_rate_hz * 1e6:.0f} us), {info.dtype}")
         print(f"  RF          {info.f0_hz / 1e9:g} GHz" + (f", station {info.station}" if info.station else ""))
         print(f"  reflected   {'yes' if info.has_reflected else 'no'};  set point {'yes' if info.has_setpoint else 'no'}")
+        if info.state == "writing":
+            print(f"  state       NOT CLOSED CLEANLY: its writer was killed (or is still writing); the "
+                  f"{info.n_pulses} pulses committed before that are readable")
+        elif info.state == "interrupted":
+            print(f"  state       interrupted: the run that wrote it stopped early, after {info.n_pulses} pulses")
+        elif info.state is not None:
+            print(f"  state       {info.state}")
         truth = archive.truth()
         if truth is None:
             print("  truth       none (measured data)")
@@ -159,18 +175,26 @@ DETECT_EPILOG = """exit codes:
   0  the table was written (alarms or not, unless --fail-on-alarm)
   1  --fail-on-alarm was given and at least one alarm was raised
   2  bad arguments, or an archive that breaks the contract (one line says why)
-  130 interrupted (Ctrl-C); the rows written so far are kept
+  130 interrupted (Ctrl-C or SIGTERM); the rows written so far are kept in OUTPUT.partial
+
+The table is written as OUTPUT.partial and renamed to OUTPUT when every pulse is done, so a
+file named OUTPUT is always complete; OUTPUT may not be the archive (nor a link to it).
 """
 
 
 def cmd_detect(args) -> int:
+    from .io import archive_info, check_output
     from .pipelines import detect_archive
 
-    output = Path(args.output)
-    if output.exists() and not args.overwrite:
-        raise _UsageError(f"socc detect: error: {output} exists; pass --overwrite to replace it")
-    from .io import archive_info
+    output = check_output(args.output, [args.archive], overwrite=args.overwrite, what="detection table")
+    from .pipelines import parse_method
 
+    try:
+        _, evaluator = parse_method(f"{args.method}:{args.evaluator or ''}")
+    except ValueError as error:
+        raise _UsageError(f"socc detect: error: {error}") from None
+    if args.threshold is not None and evaluator != "threshold":
+        raise _UsageError(f"socc detect: error: --threshold applies to the threshold evaluator, not {evaluator!r}")
     info = archive_info(args.archive)
     with _progress(info.n_pulses, "detect") as bar:
         counts = detect_archive(args.archive, output, method=args.method, evaluator=args.evaluator,
@@ -187,14 +211,15 @@ def cmd_evaluate(args) -> int:
     from .report.evaluation import score_table, write_evaluation_report
 
     specs = [s.strip() for s in args.methods.split(",") if s.strip()]
-    from .detect import EVALUATORS, METHODS
     from .pipelines import parse_method
 
+    if not specs:
+        raise _UsageError("socc evaluate: error: --methods names no METHOD[:EVALUATOR]")
     for spec in specs:
-        method, evaluator = parse_method(spec)
-        if method not in METHODS or evaluator not in EVALUATORS:
-            raise _UsageError(f"socc evaluate: error: --methods: {spec!r} is not METHOD[:EVALUATOR] with METHOD in "
-                              f"{list(METHODS)} and EVALUATOR in {sorted(EVALUATORS)}")
+        try:
+            parse_method(spec)
+        except ValueError as error:
+            raise _UsageError(f"socc evaluate: error: --methods: {error}") from None
     info = archive_info(args.archive)
     scored = max(info.n_pulses - args.reference_pulses, 0) * len(specs)
     with _progress(scored, "evaluate") as bar:
@@ -211,11 +236,10 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from .io import check_output
     from .pipelines import run_station
 
-    output = Path(args.output)
-    if output.exists() and not args.overwrite:
-        raise _UsageError(f"socc run: error: {output} exists; pass --overwrite to replace it")
+    output = check_output(args.output, overwrite=args.overwrite, what="archive")
     report = Path(args.report) if args.report else output.with_suffix("").with_name(output.stem + "-report")
     n_runs = 1 + (2 if args.mode == "operate" and not args.no_baselines else 0)
     with _progress(args.pulses * n_runs, f"run ({args.mode})") as bar:
@@ -257,10 +281,12 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("archive")
     detect.add_argument("-o", "--output", required=True, help="detection table to write (.csv)")
     detect.add_argument("--method", choices=METHODS, default="physics")
-    detect.add_argument("--evaluator", choices=sorted(EVALUATORS), default="threshold")
+    detect.add_argument("--evaluator", choices=sorted(EVALUATORS), default=None,
+                        help="default: the method's own (physics, greybox, loaded-q: threshold; subspace: rule)")
     detect.add_argument("--reference-pulses", type=_positive_int, default=50,
                         help="first pulses used to learn the nominal reference (paper: 50)")
-    detect.add_argument("--threshold", type=float, default=None, help="alarm threshold in sigmas (threshold evaluator)")
+    detect.add_argument("--threshold", type=_positive_number, default=None,
+                        help="alarm threshold in robust sigmas, a finite number > 0 (threshold evaluator; default 8)")
     detect.add_argument("--overwrite", action="store_true")
     detect.add_argument("--fail-on-alarm", action="store_true", help="exit 1 when any alarm was raised")
     detect.set_defaults(func=cmd_detect)
@@ -295,21 +321,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _with_notes(text, error):
+    """One line: the message and the notes (e.g. where an incomplete output was left)."""
+    return "; ".join([text, *getattr(error, "__notes__", ())])
+
+
 def main(argv=None) -> int:
     """Entry point of the ``socc`` command; returns the exit code."""
     try:
-        args = build_parser().parse_args(argv)
-        return args.func(args)
+        with deferred():  # Ctrl-C and SIGTERM stop at the next safe point, alike
+            args = build_parser().parse_args(argv)
+            return args.func(args)
     except _UsageError as error:
         print(str(error), file=sys.stderr)
         return EXIT_USAGE
     except (SoccError, OSError, ValueError) as error:
         if isinstance(error, BrokenPipeError):
             return EXIT_OK
-        print(f"socc: error: {error}", file=sys.stderr)
+        print(_with_notes(f"socc: error: {error}", error), file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("socc: interrupted; what was done so far is written", file=sys.stderr)
+    except KeyboardInterrupt as error:
+        print(_with_notes("socc: interrupted", error), file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # output piped into `head` and closed: not an error
         sys.stderr.close()

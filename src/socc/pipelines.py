@@ -6,12 +6,14 @@ Archives are streamed chunk by chunk, so memory does not grow with the archive.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._signals import check as check_interrupt
 from .detect import Detector, score_decisions
-from .io import DetectionWriter, open_archive
+from .io import DetectionWriter, open_archive, partial_output
 
 __all__ = ["detect_archive", "evaluate_archive", "parse_method", "DEFAULT_EVALUATION", "Evaluation"]
 
@@ -19,10 +21,20 @@ DEFAULT_EVALUATION = ("physics:threshold", "physics:svm", "subspace:rule", "subs
 
 
 def parse_method(spec: str):
-    """``"method[:evaluator]"`` -> (method, evaluator)."""
-    method, _, evaluator = spec.partition(":")
-    if not evaluator:
-        evaluator = {"subspace": "rule", "greybox": "rule"}.get(method, "threshold")
+    """``"method[:evaluator]"`` -> (method, evaluator); no evaluator means the method's default
+    (:data:`socc.detect.DEFAULT_EVALUATOR`, the same as ``socc detect --method``). A method or an
+    evaluator that does not exist, or that does not apply to the method, is refused."""
+    from .detect import DEFAULT_EVALUATOR, EVALUATORS, METHODS, applicable
+
+    method, _, evaluator = spec.strip().partition(":")
+    if method not in METHODS:
+        raise ValueError(f"{spec!r}: unknown method {method!r}; expected one of {list(METHODS)}")
+    evaluator = evaluator or DEFAULT_EVALUATOR[method]
+    if evaluator not in EVALUATORS:
+        raise ValueError(f"{spec!r}: unknown evaluator {evaluator!r}; expected one of {sorted(EVALUATORS)}")
+    if evaluator not in applicable(method):
+        raise ValueError(f"{spec!r}: evaluator {evaluator!r} does not apply to method {method!r}; "
+                         f"applicable: {applicable(method)}")
     return method, evaluator
 
 
@@ -36,17 +48,22 @@ def _fit(archive, method, evaluator, reference_pulses, rng, options=None):
     return detector.fit(archive.batch(0, reference_pulses))
 
 
-def detect_archive(path, output, *, method="physics", evaluator="threshold", reference_pulses=50,
+def detect_archive(path, output, *, method="physics", evaluator=None, reference_pulses=50,
                    threshold=None, overwrite=False, chunk=64, progress=None, rng=None):
-    """Write the detection table of every pulse of ``path`` to ``output``; returns counts."""
-    options = {} if threshold is None else {"threshold": float(threshold)}
-    with open_archive(path) as archive:
+    """Write the detection table of every pulse of ``path`` to ``output``; returns counts.
+
+    The table is written as ``<output>.partial`` and renamed when every pulse is done
+    (:func:`socc.io.partial_output`); ``output`` may not be the archive itself.
+    """
+    options = {} if threshold is None else {"threshold": threshold}
+    with open_archive(path) as archive, partial_output(output, [path], overwrite=overwrite,
+                                                        what="detection table") as temporary:
         detector = _fit(archive, method, evaluator, reference_pulses, rng, options)
         alarms = rows = 0
         statuses = {}
-        with DetectionWriter(output, overwrite=overwrite) as writer:
+        with DetectionWriter(temporary, overwrite=True) as writer:
             for start in range(0, archive.info.n_pulses, chunk):
-                decisions = detector.score(archive.batch(start, start + chunk))
+                decisions = detector.decide(archive.batch(start, start + chunk))
                 writer.append(decisions)
                 alarms += int(decisions.alarm.sum())
                 rows += decisions.alarm.size
@@ -54,6 +71,7 @@ def detect_archive(path, output, *, method="physics", evaluator="threshold", ref
                     statuses[str(value)] = statuses.get(str(value), 0) + int(count)
                 if progress is not None:
                     progress(decisions.alarm.shape[0])
+                check_interrupt()
     return {"rows": rows, "alarms": alarms, "status": statuses}
 
 
@@ -90,7 +108,7 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
             detector = _fit(archive, method, evaluator, reference_pulses, rng)
             alarms, scores, statuses, r1, r2 = [], [], [], [], []
             for start in range(reference_pulses, archive.info.n_pulses, chunk):
-                decisions = detector.score(archive.batch(start, start + chunk))
+                decisions = detector.decide(archive.batch(start, start + chunk))
                 alarms.append(decisions.alarm)
                 scores.append(decisions.score)
                 statuses.append(decisions.status)
@@ -98,6 +116,7 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
                 r2.append(decisions.residuals["r2"])
                 if progress is not None:
                     progress(decisions.alarm.shape[0])
+                check_interrupt()
             alarm, score, status = (np.concatenate(x) for x in (alarms, scores, statuses))
             result.scores[spec] = score_decisions(result.label, alarm, score, status)
             result.alarm[spec], result.score[spec] = alarm, score
@@ -132,6 +151,13 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
 
     policy = "socc" if mode == "operate" else "find-limit"
     config, loop = make(policy)
+    user_progress = progress
+
+    def progress(count):  # a pulse done: also the safe point to stop at (Ctrl-C, SIGTERM)
+        if user_progress is not None:
+            user_progress(count)
+        check_interrupt()
+
     writer = None
     buffer = []
 
@@ -161,20 +187,26 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
         buffer.append((batch, truth, d))
         if len(buffer) >= 16:
             flush()
+        check_interrupt()
 
+    outputs = contextlib.ExitStack()
     if output is not None:
-        writer = ArchiveWriter(output, config.names, config.timing.n_samples,
+        temporary = outputs.enter_context(partial_output(output, overwrite=overwrite, what="archive"))
+        writer = ArchiveWriter(temporary, config.names, config.timing.n_samples,
                                sample_rate_hz=config.timing.sample_rate_hz, f0_hz=config.cavity.f0_hz,
-                               truth=True, quench_limit=config.quench_limit, overwrite=overwrite, decisions=True)
-    interrupted = False
+                               truth=True, quench_limit=config.quench_limit, overwrite=True, decisions=True)
+    interrupted = finished = False
     try:
         loop.run(n_pulses, progress=progress, sink=sink if writer is not None else None)
+        finished = True
     except KeyboardInterrupt:
         interrupted = True
     finally:
         flush()
         if writer is not None:
-            writer.close()
+            writer.close(complete=finished)
+    if finished:
+        outputs.close()  # complete: the archive gets its name
     results = {}
     if not interrupted:
         for name in baselines:
@@ -203,7 +235,12 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
             figures.append(path)
         write_run_report(out, lines, figures)
     if interrupted:
-        raise KeyboardInterrupt
+        error = KeyboardInterrupt()
+        if output is not None:
+            from .io import partial_path
+
+            error.add_note(f"the pulses run before are in {partial_path(output)} (incomplete)")
+        raise error
     return lines
 
 

@@ -41,7 +41,7 @@ def test_socc_holds_an_unknown_cavity_at_its_limit():
         heat = 0.6 * heat + 0.5 * excess  # the wall keeps some heat for the next pulse
         worst = max(worst, excess)
         one = PulseBatch(forward[None], probe[None], sample_rate_hz=FS, pulse_id=[100 + pulse])
-        decision = detector.score(one)
+        decision = detector.decide(one)
         alarms += int(decision.alarm[0, 0])
         law.update(bool(decision.alarm[0, 0]), valid=decision.status[0, 0] == "ok")
     assert alarms >= 1                       # it found the limit by provoking it

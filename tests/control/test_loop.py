@@ -44,10 +44,13 @@ def test_an_interrupted_run_keeps_a_readable_archive_and_report(tmp_path):
             raise KeyboardInterrupt
 
     out, report = tmp_path / "cut.h5", tmp_path / "cut-report"
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt) as caught:
         run_station(2, 500, seed=5, output=out, report=report, progress=progress)
-    with open_archive(out) as archive:
+    assert not out.exists()  # an incomplete run never gets the final name
+    assert f"{out}.partial" in " ".join(caught.value.__notes__)
+    with open_archive(f"{out}.partial") as archive:
         assert 50 + 39 <= archive.info.n_pulses <= 50 + 40
+        assert archive.info.state == "interrupted"
     assert "interrupted" in (report / "summary.md").read_text()
 
 

@@ -11,7 +11,7 @@ from socc.errors import NotFittedError
 
 def test_quench_ramp_is_detected_early_without_false_alarms(ramp):
     batch, truth = ramp
-    decisions = Detector().fit(batch).score(batch)
+    decisions = Detector().fit(batch).decide(batch)
     score = score_decisions(truth.label[50:], decisions.alarm[50:], decisions.score[50:], decisions.status[50:])
     assert score.quench_events >= 2
     assert score.detected == score.quench_events
@@ -22,7 +22,7 @@ def test_quench_ramp_is_detected_early_without_false_alarms(ramp):
 
 def test_reference_pulses_are_marked_and_never_alarm(ramp):
     batch, _ = ramp
-    decisions = Detector(reference_pulses=40).fit(batch).score(batch.select(slice(0, 60)))
+    decisions = Detector(reference_pulses=40).fit(batch).decide(batch.select(slice(0, 60)))
     assert np.all(decisions.status[:40] == "reference")
     assert not decisions.alarm[:40].any()
     assert np.all(decisions.status[40:] != "reference")
@@ -32,9 +32,9 @@ def test_pulse_by_pulse_equals_whole_batch(ramp):
     batch, _ = ramp
     detector = Detector().fit(batch)
     part = batch.select(slice(280, 330))
-    whole = detector.score(part)
+    whole = detector.decide(part)
     for k in range(0, 50, 7):
-        one = detector.score(part.select(k))
+        one = detector.decide(part.select(k))
         assert np.array_equal(one.alarm[0], whole.alarm[k])
         assert_allclose(one.score[0], whole.score[k], rtol=1e-12)
         assert np.array_equal(one.status[0], whole.status[k])
@@ -42,7 +42,7 @@ def test_pulse_by_pulse_equals_whole_batch(ramp):
 
 def test_other_faults_do_not_raise_the_quench_alarm_and_are_named(faulty):
     batch, truth = faulty
-    decisions = Detector().fit(batch).score(batch)
+    decisions = Detector().fit(batch).decide(batch)
     fault_pulses = (truth.label == 5) & (decisions.status == "ok")
     assert fault_pulses.sum() > 10
     assert decisions.alarm[fault_pulses].mean() <= 0.1
@@ -62,7 +62,7 @@ def test_bad_pulses_get_a_status_and_no_alarm(ramp):
     probe[2, 0].real[probe[2, 0].real > 0.9 * probe[2, 0].real.max()] = 0.9 * probe[2, 0].real.max()
     bad = PulseBatch(forward, probe, sample_rate_hz=batch.sample_rate_hz, cavities=batch.cavities,
                      pulse_id=batch.pulse_id[51:55])
-    decisions = detector.score(bad)
+    decisions = detector.decide(bad)
     assert decisions.status[0, 1] == "invalid"
     assert np.all(decisions.status[1] == "no-rf")
     assert decisions.status[2, 0] == "invalid"
@@ -75,8 +75,8 @@ def test_artificial_quenches_raise_the_alarm(ramp, stage):
     batch, _ = ramp
     detector = Detector().fit(batch)
     nominal = batch.select(slice(51, 59))  # after the reference, before the ramps start
-    assert not detector.score(nominal).alarm.any()
-    assert detector.score(artificial_quench(nominal, stage)).alarm.all()
+    assert not detector.decide(nominal).alarm.any()
+    assert detector.decide(artificial_quench(nominal, stage)).alarm.all()
 
 
 def test_svm_and_paper_rule_evaluators_run(ramp):
@@ -84,23 +84,32 @@ def test_svm_and_paper_rule_evaluators_run(ramp):
     svm = Detector(evaluator="svm", rng=np.random.default_rng(0)).fit(batch)
     w1, w2, b = svm.evaluator_.boundary_
     assert w1 > 0  # a larger half bandwidth (r1 > 0 means Re lambda fell) is the quench side
-    rule = Detector(evaluator="rule").fit(batch).score(batch.select(slice(60, 120)))
-    # Im(lambda_1) != 0 on every detuned cavity: the literal rule alarms everywhere
-    assert rule.alarm[rule.status == "ok"].mean() > 0.9
+    rule = Detector("subspace", evaluator="rule").fit(batch).decide(batch.select(slice(60, 120)))
+    assert rule.alarm.shape == (60, batch.n_cavities) and np.isfinite(rule.score).all()
+
+
+@pytest.mark.parametrize("method, evaluator", [("physics", "rule"), ("greybox", "rule"), ("loaded-q", "svm"),
+                                               ("loaded-q", "rule")])
+def test_an_evaluator_that_does_not_apply_to_a_method_is_refused(ramp, method, evaluator):
+    """Regression: the paper's rule (Im(lambda_1) != 0) ran on the physics and grey-box
+    eigenvalues, whose imaginary part is the cavity's real detuning: 100 % alarms."""
+    batch, _ = ramp
+    with pytest.raises(ValueError, match="does not apply to method"):
+        Detector(method, evaluator).fit(batch)
 
 
 def test_loaded_q_baseline_reports_the_decay_q(ramp):
     batch, _ = ramp
-    decisions = Detector("loaded-q").fit(batch).score(batch.select(slice(60, 70)))
+    decisions = Detector("loaded-q").fit(batch).decide(batch.select(slice(60, 70)))
     assert_allclose(np.nanmedian(decisions.loaded_q), 4.6e6, rtol=0.05)
 
 
 def test_unfitted_and_bad_arguments(ramp):
     batch, _ = ramp
     with pytest.raises(NotFittedError):
-        Detector().score(batch)
+        Detector().decide(batch)
     with pytest.raises(ValueError, match="unknown method"):
-        Detector("magic")
+        Detector("magic").fit(batch)
     with pytest.raises(ValueError, match="at least 50 pulses"):
         Detector().fit(batch.select(slice(0, 10)))
 

@@ -268,9 +268,9 @@ def test_detector_scores_do_not_depend_on_the_number_of_threads():
     before = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
-        alone = detector.score(batch)
+        alone = detector.decide(batch)
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-        shared = detector.score(batch)
+        shared = detector.decide(batch)
     finally:
         numba.set_num_threads(before)
     np.testing.assert_array_equal(alone.score, shared.score)

@@ -88,7 +88,7 @@ class ClosedLoop:
         setpoint = np.array([c.setpoint for c in self.controllers])
         record = self.station.step(setpoint)
         batch = records_to_batch([record], self.config)
-        decisions = self.detector.score(batch)
+        decisions = self.detector.decide(batch)
         alarm, status = decisions.alarm[0], decisions.status[0]
         flat = slice(self.config.timing.fill_end, self.config.timing.flattop_end)
         field = np.abs(record.probe[:, flat]).mean(axis=1)

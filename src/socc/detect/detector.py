@@ -1,7 +1,7 @@
-"""`Detector`: learn the nominal reference from the first pulses, then score any batch.
+"""`Detector`: learn the nominal reference from the first pulses, then decide on any batch.
 
     detector = Detector(method="physics").fit(first_pulses)
-    decisions = detector.score(batch)        # same decisions pulse by pulse or all at once
+    decisions = detector.decide(batch)       # same decisions pulse by pulse or all at once
 
 The residuals follow eq. (6) of the paper, ``r_1 = Re(lambda_1n) - Re(lambda_1)`` and
 ``r_2 = Im(lambda_1n) - Im(lambda_1)``, with ``lambda_1 = -w12 + j dw`` for the physics
@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from sklearn.base import BaseEstimator
 
 from ..errors import NotFittedError
 from ..pulses import PulseBatch
@@ -70,17 +71,23 @@ class Decisions:
         return self.alarm.shape
 
 
-class Detector:
-    """Quench detector of one station (scikit-learn style: parameters in ``__init__``).
+class Detector(BaseEstimator):
+    """Quench detector of one station (scikit-learn style: ``__init__`` only stores parameters,
+    ``fit`` validates them and learns, learned attributes end in ``_``; works with
+    ``sklearn.base.clone``, ``get_params`` and ``set_params``).
 
     Parameters
     ----------
     method : {"physics", "subspace", "greybox", "loaded-q"}
         Which features are compared with the reference (see :mod:`socc.detect.features`).
-    evaluator : {"threshold", "rule", "svm"} or an evaluator object
-        How residuals become alarms (see :mod:`socc.detect.evaluators`).
+    evaluator : {"threshold", "rule", "svm"}, an evaluator object, or None
+        How residuals become alarms (see :mod:`socc.detect.evaluators`); None means the
+        method's default (:data:`~socc.detect.evaluators.DEFAULT_EVALUATOR`, the same in
+        ``socc detect`` and ``socc evaluate``). An object is cloned by ``fit``, never fitted in
+        place. An evaluator that does not apply to the method (the paper's ``rule`` to anything
+        but ``subspace``, the SVM to ``loaded-q``) is refused.
     reference_pulses : int
-        Pulses used to learn the nominal reference (the paper: 50).
+        Pulses used to learn the nominal reference (the paper: 50), at least 5.
     discriminate : bool
         Keep a quench alarm on a pulse with a named non-quench fault only when its score is
         above twice the evaluator's threshold (default False: the physics features are
@@ -89,24 +96,38 @@ class Detector:
     calibration : "auto", True or False
         Forward/reflected calibration before identification.
     evaluator_options : dict
-        Passed to the evaluator (e.g. ``{"threshold": 8.0}``).
+        Passed to an evaluator given by name (e.g. ``{"threshold": 8.0}``); every value must be
+        a finite number in the evaluator's range.
     rng : numpy.random.Generator, optional
         Jitters the artificial quenches that train the SVM.
     """
 
-    def __init__(self, method="physics", evaluator="threshold", *, reference_pulses=50, discriminate=False,
+    def __init__(self, method="physics", evaluator=None, *, reference_pulses=50, discriminate=False,
                  calibration="auto", evaluator_options=None, rng=None):
-        if method not in METHODS:
-            raise ValueError(f"unknown method {method!r}; expected one of {METHODS}")
-        if not isinstance(reference_pulses, (int, np.integer)) or reference_pulses < 5:
-            raise ValueError(f"reference_pulses must be an integer >= 5, got {reference_pulses!r}")
         self.method = method
         self.evaluator = evaluator
-        self.reference_pulses = int(reference_pulses)
-        self.discriminate = bool(discriminate)
+        self.reference_pulses = reference_pulses
+        self.discriminate = discriminate
         self.calibration = calibration
-        self.evaluator_options = dict(evaluator_options or {})
+        self.evaluator_options = evaluator_options
         self.rng = rng
+
+    def _validate(self):
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; expected one of {METHODS}")
+        count = self.reference_pulses
+        if isinstance(count, (bool, np.bool_)) or not isinstance(count, (int, np.integer)) or count < 5:
+            raise ValueError(f"reference_pulses must be an integer >= 5, got {count!r}")
+        if not isinstance(self.discriminate, (bool, np.bool_)):
+            raise ValueError(f"discriminate must be True or False, got {self.discriminate!r}")
+        if not (self.calibration == "auto" or isinstance(self.calibration, (bool, np.bool_))):
+            raise ValueError(f"calibration must be 'auto', True or False, got {self.calibration!r}")
+        if self.rng is not None and not isinstance(self.rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator or None, got {type(self.rng).__name__}")
+        options = {} if self.evaluator_options is None else self.evaluator_options
+        if not isinstance(options, dict):
+            raise ValueError(f"evaluator_options must be a dict, got {type(options).__name__}")
+        return make_evaluator(self.evaluator, self.method, **options)
 
     # -- learning -------------------------------------------------------------------------
     def _feature_dict(self, features):
@@ -123,12 +144,13 @@ class Detector:
 
     def fit(self, batch: PulseBatch) -> "Detector":
         """Learn the reference from the first ``reference_pulses`` pulses of ``batch``."""
+        evaluator = self._validate()
         if not isinstance(batch, PulseBatch):
             raise TypeError(f"fit needs a PulseBatch, got {type(batch).__name__}")
-        if batch.n_pulses < self.reference_pulses:
-            raise ValueError(f"fit needs at least {self.reference_pulses} pulses for the reference, "
-                             f"got {batch.n_pulses}")
-        reference_batch = batch.select(slice(0, self.reference_pulses))
+        count = int(self.reference_pulses)
+        if batch.n_pulses < count:
+            raise ValueError(f"fit needs at least {count} pulses for the reference, got {batch.n_pulses}")
+        reference_batch = batch.select(slice(0, count))
         features = _chunked_features(reference_batch, self.method, self.calibration)
         valid = features.status == "ok"
         if not np.all(valid.sum(axis=0) >= 5):
@@ -136,9 +158,10 @@ class Detector:
             raise ValueError(f"fewer than 5 usable reference pulses for cavities {bad} (RF off or invalid)")
         self.reference_ = NominalReference.learn(self._feature_dict(features), valid, MIN_SPREAD)
         self.sample_time_ = batch.sample_time
+        self.sample_rate_hz_ = batch.sample_rate_hz
+        self.n_samples_ = batch.n_samples
         self.cavities_ = batch.cavities
         self.reference_ids_ = reference_batch.pulse_id.copy()
-        evaluator = make_evaluator(self.evaluator, **self.evaluator_options)
         nominal = self._residuals(features)
         quench = None
         if getattr(evaluator, "name", "") == "svm":
@@ -150,27 +173,46 @@ class Detector:
         self.evaluator_ = evaluator.fit(self.reference_, nominal, quench)
         return self
 
-    # -- scoring --------------------------------------------------------------------------
-    def score(self, batch: PulseBatch, chunk: int = 32) -> Decisions:
+    # -- deciding -------------------------------------------------------------------------
+    def _check(self, batch):
+        if not hasattr(self, "reference_"):
+            raise NotFittedError("this Detector is not fitted; call fit(batch) with the reference pulses first")
+        if not isinstance(batch, PulseBatch):
+            raise TypeError(f"decide needs a PulseBatch, got {type(batch).__name__}")
+        if batch.cavities != self.cavities_:
+            raise ValueError(f"batch cavities {batch.cavities} differ from the fitted ones {self.cavities_}")
+        if not np.isclose(batch.sample_rate_hz, self.sample_rate_hz_, rtol=1e-9, atol=0.0):
+            raise ValueError(f"pulses sampled at {batch.sample_rate_hz:g} Hz cannot be judged against a reference "
+                             f"learnt at {self.sample_rate_hz_:g} Hz; fit a detector at that rate")
+        if batch.n_samples != self.n_samples_:
+            raise ValueError(f"pulses of {batch.n_samples} samples cannot be judged against a reference learnt on "
+                             f"{self.n_samples_}-sample pulses; fit a detector on pulses of this length")
+
+    def decide(self, batch: PulseBatch, chunk: int = 32) -> Decisions:
         """Decisions for every (pulse, cavity) of ``batch``.
 
         The batch is processed ``chunk`` pulses at a time (memory stays bounded); every
-        decision depends on its own pulse and the fitted reference only, so scoring pulse by
-        pulse and scoring a whole archive give identical decisions.
+        decision depends on its own pulse and the fitted reference only, so deciding pulse by
+        pulse and deciding a whole archive give identical decisions. Pulses of another sample
+        rate, length or set of cavities than the reference are refused (ValueError).
         """
+        self._check(batch)
         if batch.n_pulses > chunk:
-            parts = [self.score(batch.select(slice(s, s + chunk)), chunk) for s in range(0, batch.n_pulses, chunk)]
-            return _join(parts)
-        if not hasattr(self, "reference_"):
-            raise NotFittedError("this Detector is not fitted; call fit(batch) with the reference pulses first")
-        if batch.cavities != self.cavities_:
-            raise ValueError(f"batch cavities {batch.cavities} differ from the fitted ones {self.cavities_}")
+            return _join([self._decide(batch.select(slice(s, s + chunk))) for s in range(0, batch.n_pulses, chunk)])
+        return self._decide(batch)
+
+    def score(self, batch: PulseBatch, chunk: int = 32) -> Decisions:
+        """Alias of :meth:`decide`, kept for code written before it was renamed (in
+        scikit-learn, ``score`` returns a figure of merit, not decisions)."""
+        return self.decide(batch, chunk)
+
+    def _decide(self, batch):
         features = pulse_features(batch, self.method, calibration=self.calibration)
         residuals = self._residuals(features)
         score, alarm = self.evaluator_.evaluate(features, residuals)
         fault = name_faults(features, self.reference_, batch.sample_time)
         if self.discriminate:
-            threshold = getattr(self.evaluator_, "threshold", 0.0)
+            threshold = getattr(self.evaluator_, "threshold_", 0.0)
             alarm = alarm & ((fault == "") | (score > 2 * threshold))
         status = features.status.astype("<U9")
         is_reference = np.isin(batch.pulse_id, self.reference_ids_)[:, None] & (status == "ok")

@@ -17,26 +17,50 @@
 from __future__ import annotations
 
 import numpy as np
+from sklearn.base import BaseEstimator
 
 from ..errors import NotFittedError
 
-__all__ = ["ThresholdEvaluator", "PaperRule", "SVMEvaluator", "EVALUATORS", "make_evaluator"]
+__all__ = ["ThresholdEvaluator", "PaperRule", "SVMEvaluator", "EVALUATORS", "DEFAULT_EVALUATOR", "applicable",
+           "make_evaluator"]
 
 TWO_PI = 2 * np.pi
 
 
-class ThresholdEvaluator:
-    """Alarm when a quench feature rises ``threshold`` robust sigmas and ``min_shift_hz`` above nominal."""
+def _positive(name, value, *, allow_zero=False):
+    """A finite number > 0 (>= 0 with ``allow_zero``), or ValueError naming the parameter."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
+    return number
+
+
+class ThresholdEvaluator(BaseEstimator):
+    """Alarm when a quench feature rises ``threshold`` robust sigmas and ``min_shift_hz`` above nominal.
+
+    Parameters
+    ----------
+    threshold : float
+        Robust standard deviations (1.4826 MAD of the reference) above the median, > 0.
+    min_shift_hz : float
+        Smallest rise of the half bandwidth, Hz, >= 0 (so a very quiet reference does not turn
+        noise into alarms).
+    """
 
     name = "threshold"
+    applies_to = ("physics", "subspace", "greybox", "loaded-q")
 
     def __init__(self, threshold: float = 8.0, min_shift_hz: float = 1.0):
-        if threshold <= 0 or min_shift_hz < 0:
-            raise ValueError(f"threshold must be > 0 and min_shift_hz >= 0, got {threshold}, {min_shift_hz}")
-        self.threshold = float(threshold)
-        self.min_shift_hz = float(min_shift_hz)
+        self.threshold = threshold
+        self.min_shift_hz = min_shift_hz
 
     def fit(self, reference, nominal_residuals=None, quench_residuals=None):
+        self.threshold_ = _positive("threshold", self.threshold)
+        self.min_shift_hz_ = _positive("min_shift_hz", self.min_shift_hz, allow_zero=True)
         self.reference_ = reference
         return self
 
@@ -50,7 +74,7 @@ class ThresholdEvaluator:
             if name == "inverse_loaded_q":  # 1/QL: convert the shift to a half bandwidth
                 shift = shift * np.pi * features.f0_hz
             scores.append(z)
-            alarms.append((z > self.threshold) & (shift > TWO_PI * self.min_shift_hz))
+            alarms.append((z > self.threshold_) & (shift > TWO_PI * self.min_shift_hz_))
         stacked = np.stack(scores)
         score = np.max(np.where(np.isfinite(stacked), stacked, -np.inf), axis=0)
         score = np.where(np.isfinite(score), score, 0.0)
@@ -58,16 +82,24 @@ class ThresholdEvaluator:
         return np.nan_to_num(score, nan=0.0), alarm
 
 
-class PaperRule:
-    """Paper III.E: ``r_1 > sigmas * sigma(Re lambda_1)`` or ``Im(lambda_1) != 0``."""
+class PaperRule(BaseEstimator):
+    """Paper III.E: ``r_1 > sigmas * sigma(Re lambda_1)`` or ``Im(lambda_1) != 0``.
+
+    It applies to the black-box ``subspace`` model only: its second condition presumes
+    identified poles that are real when the cavity is nominal, which the physics and grey-box
+    eigenvalues ``-w12 + j dw`` (with the cavity's real detuning) never are.
+    """
 
     name = "rule"
+    applies_to = ("subspace",)
 
     def __init__(self, sigmas: float = 2.0, imag_tolerance: float = 1e-9):
-        self.sigmas = float(sigmas)
-        self.imag_tolerance = float(imag_tolerance)
+        self.sigmas = sigmas
+        self.imag_tolerance = imag_tolerance
 
     def fit(self, reference, nominal_residuals=None, quench_residuals=None):
+        self.sigmas_ = _positive("sigmas", self.sigmas)
+        self.imag_tolerance_ = _positive("imag_tolerance", self.imag_tolerance, allow_zero=True)
         self.reference_ = reference
         return self
 
@@ -76,18 +108,22 @@ class PaperRule:
             raise NotFittedError("PaperRule is not fitted; call fit first")
         sigma = self.reference_.spread["eigenvalue_real"]
         score = residuals["r1"] / sigma
-        imaginary = np.abs(features.eigenvalue.imag) > self.imag_tolerance * np.abs(features.eigenvalue)
-        alarm = (score > self.sigmas) | imaginary
+        imaginary = np.abs(features.eigenvalue.imag) > self.imag_tolerance_ * np.abs(features.eigenvalue)
+        alarm = (score > self.sigmas_) | imaginary
         return np.nan_to_num(score, nan=0.0), alarm
 
 
-class SVMEvaluator:
-    """Linear SVM (scikit-learn ``LinearSVC``) on the standardised residuals ``(r_1, r_2)``."""
+class SVMEvaluator(BaseEstimator):
+    """Linear SVM (scikit-learn ``LinearSVC``) on the standardised residuals ``(r_1, r_2)``.
+
+    It applies to the methods with an eigenvalue (``physics``, ``subspace``, ``greybox``).
+    """
 
     name = "svm"
+    applies_to = ("physics", "subspace", "greybox")
 
     def __init__(self, C: float = 1.0):
-        self.C = float(C)
+        self.C = C
 
     def _plane(self, residuals):
         s1 = self.reference_.spread["eigenvalue_real"]
@@ -97,6 +133,7 @@ class SVMEvaluator:
     def fit(self, reference, nominal_residuals, quench_residuals):
         from sklearn.svm import LinearSVC
 
+        C = _positive("C", self.C)
         self.reference_ = reference
         x0 = self._plane(nominal_residuals).reshape(-1, 2)
         x1 = self._plane(quench_residuals).reshape(-1, 2)
@@ -105,7 +142,7 @@ class SVMEvaluator:
         keep = np.all(np.isfinite(x), axis=1)
         if keep.sum() < 4 or len(np.unique(y[keep])) < 2:
             raise ValueError("the SVM needs finite residuals of nominal pulses and of artificial quenches")
-        self.model_ = LinearSVC(C=self.C, class_weight="balanced", dual="auto").fit(x[keep], y[keep])
+        self.model_ = LinearSVC(C=C, class_weight="balanced", dual="auto").fit(x[keep], y[keep])
         return self
 
     @property
@@ -128,10 +165,38 @@ class SVMEvaluator:
 
 EVALUATORS = {cls.name: cls for cls in (ThresholdEvaluator, PaperRule, SVMEvaluator)}
 
+#: the evaluator each method uses unless told otherwise (the same in every command and the API)
+DEFAULT_EVALUATOR = {"physics": "threshold", "subspace": "rule", "greybox": "threshold", "loaded-q": "threshold"}
 
-def make_evaluator(evaluator, **options):
+
+def applicable(method):
+    """Names of the evaluators that apply to ``method``."""
+    return [name for name, cls in EVALUATORS.items() if method in cls.applies_to]
+
+
+def make_evaluator(evaluator, method, **options):
+    """A fresh, unfitted evaluator for ``method``: ``evaluator`` is a name of :data:`EVALUATORS`
+    (None: the method's default) or an evaluator object, which is cloned (never fitted in
+    place). An evaluator that does not apply to the method is refused."""
+    from sklearn.base import clone
+
+    if evaluator is None:
+        evaluator = DEFAULT_EVALUATOR[method]
     if isinstance(evaluator, str):
         if evaluator not in EVALUATORS:
             raise ValueError(f"unknown evaluator {evaluator!r}; expected one of {sorted(EVALUATORS)}")
-        return EVALUATORS[evaluator](**options)
-    return evaluator
+        try:
+            instance = EVALUATORS[evaluator](**options)
+        except TypeError as error:
+            raise ValueError(f"evaluator {evaluator!r} options {sorted(options)} do not fit: {error}") from None
+    else:
+        if options:
+            raise ValueError("evaluator_options are for an evaluator given by name; set them on the object")
+        if not all(hasattr(evaluator, attr) for attr in ("fit", "evaluate")):
+            raise TypeError(f"an evaluator needs fit and evaluate methods, got {type(evaluator).__name__}")
+        instance = clone(evaluator, safe=False)
+    accepted = getattr(instance, "applies_to", None)
+    if accepted is not None and method not in accepted:
+        raise ValueError(f"evaluator {getattr(instance, 'name', type(instance).__name__)!r} does not apply to method "
+                         f"{method!r}; applicable: {applicable(method)}")
+    return instance

@@ -2,9 +2,12 @@
 
 The writer appends and flushes pulse by pulse (or chunk by chunk), so a recorder that is
 killed leaves a file readable up to its last flush: after every flush it records the
-number of complete pulses in the root attribute ``committed_pulses`` (an addition to the
-contract that readers ignoring it lose nothing by). The reader accepts every file that
-follows the contract and refuses anything else with one line naming the first problem.
+number of complete pulses in the root attribute ``committed_pulses``, and its root attribute
+``state`` says ``writing`` until it is closed, then ``complete`` (or ``interrupted`` when the
+work that wrote it stopped early) — additions to the contract that readers ignoring them lose
+nothing by. The reader accepts every file that follows the contract and refuses anything else
+with one line naming the first problem; a read error part way names the file, the dataset and
+the pulses.
 """
 
 from __future__ import annotations
@@ -85,6 +88,7 @@ class ArchiveWriter(FileOwner):
         if station is not None:
             f.attrs["station"] = str(station)
         f.attrs["committed_pulses"] = np.int64(0)
+        f.attrs["state"] = "writing"
         n_cav = len(self.cavities)
         wave = dict(shape=(0, n_cav, self.n_samples), maxshape=(None, n_cav, self.n_samples),
                     chunks=(chunk_pulses, n_cav, self.n_samples), dtype=dtype, **options)
@@ -165,6 +169,16 @@ class ArchiveWriter(FileOwner):
         f.attrs["committed_pulses"] = np.int64(stop)
         f.flush()
 
+    def close(self, complete: bool = True) -> None:
+        """Close the file, recording in ``state`` whether the work that wrote it finished
+        (``complete``) or stopped early (``interrupted``)."""
+        if self._file is not None:
+            self._file.attrs["state"] = "complete" if complete else "interrupted"
+            self._file.flush()
+        super().close()
+
+    def __exit__(self, exc_type, *exc):
+        self.close(complete=exc_type is None)
 
 
 def _compression(name):
@@ -201,6 +215,7 @@ class ArchiveInfo:
     has_truth: bool
     first_pulse_id: int | None
     last_pulse_id: int | None
+    state: str | None = None
 
 
 class _Archive(FileOwner):
@@ -214,6 +229,10 @@ class _Archive(FileOwner):
             self._file = h5py.File(self.path, "r")
         except OSError as error:
             self._file = None
+            if "lock" in str(error).lower():
+                raise ArchiveFormatError(
+                    f"{self.path}: the file is open for writing in another process (HDF5 file lock); wait until "
+                    "it is closed, or read the pulses committed so far with HDF5_USE_FILE_LOCKING=FALSE") from None
             raise ArchiveFormatError(f"{self.path}: not a readable HDF5 file ({_short(error)})") from None
         try:
             self.info = self._validate()
@@ -309,22 +328,32 @@ class _Archive(FileOwner):
             station=_text(attrs["station"]) if "station" in attrs else None, dtype=str(probe.dtype),
             has_reflected="reflected" in f, has_setpoint="setpoint" in f, has_truth=has_truth,
             first_pulse_id=int(ids[0]) if n_pulses else None, last_pulse_id=int(ids[-1]) if n_pulses else None,
+            state=_text(attrs["state"]) if "state" in attrs else None,
         )
+
+    def _read(self, name, start, stop):
+        """``name[start:stop]``; a read error (a corrupted compressed chunk, a truncated file)
+        becomes an ArchiveFormatError naming the file, the dataset and the pulses."""
+        try:
+            return self._file[name][start:stop]
+        except (OSError, ValueError, RuntimeError) as error:
+            raise ArchiveFormatError(f"{self.path}: dataset {name!r}, pulses {start}..{stop - 1}: cannot be read "
+                                     f"({_short(error)})") from None
 
     def batch(self, start=0, stop=None) -> PulseBatch:
         """Pulses ``start:stop`` as a PulseBatch."""
-        info, f = self.info, self._file
+        info = self.info
         start, stop, _ = slice(start, stop).indices(info.n_pulses)
         setpoint = None
         if info.has_setpoint:
-            setpoint = f["setpoint"][start:stop]
+            setpoint = self._read("setpoint", start, stop)
             if np.all(np.isnan(setpoint)):
                 setpoint = None
         return PulseBatch(
-            forward=f["forward"][start:stop], probe=f["probe"][start:stop],
-            reflected=f["reflected"][start:stop] if info.has_reflected else None,
-            sample_rate_hz=info.sample_rate_hz, pulse_id=f["pulse_id"][start:stop],
-            timestamp=f["timestamp"][start:stop], setpoint=setpoint, cavities=info.cavities,
+            forward=self._read("forward", start, stop), probe=self._read("probe", start, stop),
+            reflected=self._read("reflected", start, stop) if info.has_reflected else None,
+            sample_rate_hz=info.sample_rate_hz, pulse_id=self._read("pulse_id", start, stop),
+            timestamp=self._read("timestamp", start, stop), setpoint=setpoint, cavities=info.cavities,
             f0_hz=info.f0_hz, station=info.station,
         )
 
@@ -332,15 +361,15 @@ class _Archive(FileOwner):
         if not self.info.has_truth:
             return None
         start, stop, _ = slice(start, stop).indices(self.info.n_pulses)
-        g = self._file["truth"]
+        read = lambda name: self._read(f"truth/{name}", start, stop)
         fault = None
-        if "fault" in g:
-            fault = np.array([[_text(x) for x in row] for row in g["fault"][start:stop]], dtype=object)
+        if "fault" in self._file["truth"]:
+            fault = np.array([[_text(x) for x in row] for row in read("fault")], dtype=object)
             fault = fault.reshape(stop - start, self.info.n_cavities).astype(str)
         return Truth(
-            label=g["label"][start:stop].astype(np.int8), q0_min=g["q0_min"][start:stop],
-            half_bandwidth_hz=g["half_bandwidth_hz"][start:stop], detuning_hz=g["detuning_hz"][start:stop],
-            quench_limit=g["quench_limit"][()], fault=fault,
+            label=read("label").astype(np.int8), q0_min=read("q0_min"),
+            half_bandwidth_hz=read("half_bandwidth_hz"), detuning_hz=read("detuning_hz"),
+            quench_limit=self._file["truth/quench_limit"][()], fault=fault,
         )
 
     @property

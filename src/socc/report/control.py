@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.outputs import save_figure, write_text
 from .figures import _pyplot
 
 __all__ = ["setpoint_figure", "limits_figure", "write_run_report"]
@@ -37,7 +38,7 @@ def setpoint_figure(result, true_limit, limiter, path, names, baselines=None, ma
     axes[0, 0].legend(loc="lower right", ncol=4, fontsize=7, frameon=False)
     axes[0, 0].set_title("SOCC: set point per pulse with the detections (paper Fig. 8)")
     axes[-1, 0].set_xlabel("controlled pulse")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -53,7 +54,7 @@ def limits_figure(found, uncertainty, true_limit, path, names):
     ax.set_ylabel("found limit − true limit (MV/m)")
     ax.set_title("maintenance mode: quench limits found")
     ax.legend(frameon=False, fontsize=8)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -61,7 +62,7 @@ def write_run_report(directory, summary_lines, figures):
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     text = "\n".join(summary_lines) + "\n"
-    (out / "summary.md").write_text(text)
+    write_text(out / "summary.md", text)
     images = "".join(f'<p><img src="{Path(f).name}" style="max-width:100%"></p>' for f in figures)
     body = "".join(f"<p>{line}</p>" if not line.startswith("|") else "" for line in summary_lines)
     table = [line for line in summary_lines if line.startswith("|")]
@@ -70,5 +71,5 @@ def write_run_report(directory, summary_lines, figures):
         rows = [r.strip("|").split("|") for r in table if not set(r.replace("|", "").strip()) <= set("-: ")]
         html_table = "<table border=1 cellpadding=4>" + "".join(
             "<tr>" + "".join(f"<td>{c.strip()}</td>" for c in row) + "</tr>" for row in rows) + "</table>"
-    (out / "summary.html").write_text(f"<html><body><h1>socc run</h1>{body}{html_table}{images}</body></html>")
+    write_text(out / "summary.html", f"<html><body><h1>socc run</h1>{body}{html_table}{images}</body></html>")
     return [out / "summary.md", out / "summary.html"]

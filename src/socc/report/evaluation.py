@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.outputs import save_figure, write_text
 from .figures import LABEL_COLOURS, LABEL_NAMES, _pyplot
 
 __all__ = ["write_evaluation_report", "score_table"]
@@ -55,7 +56,7 @@ def fig3_quench_pulses(archive, evaluation, path):
         ax.legend(frameon=False, fontsize=8)
     ax.set_xlabel("time in the pulse (µs)")
     ax.set_ylabel("probe amplitude (MV/m)")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -75,7 +76,7 @@ def fig4_artificial(archive, evaluation, path):
     ax.set_ylabel("probe amplitude (MV/m)")
     ax.set_title(f"cavity {batch.cavities[0]}: artificial quench stages (paper Fig. 4)")
     ax.legend(frameon=False, fontsize=8)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -107,7 +108,7 @@ def fig5_residual_plane(evaluation, spec, path):
     ax.set_ylabel("r2 = Im λ1n − Im λ1  (units of nominal σ)")
     ax.set_title(f"residual plane, {spec} (paper Fig. 5)")
     ax.legend(frameon=False, fontsize=8, loc="upper left")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -139,7 +140,7 @@ def fig6_residual_vs_loaded_q(evaluation, path, ours="physics:threshold", baseli
             ax.legend(frameon=False, fontsize=8, loc="upper left")
         axes[0].set_title("detection score around a quench: socc against the loaded-Q baseline (paper Fig. 6)")
     axes[-1].set_xlabel("pulse")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -159,7 +160,7 @@ def write_evaluation_report(archive, evaluation, directory) -> list:
     fig6_residual_vs_loaded_q(evaluation, out / "fig6_score_vs_loaded_q.png")
     written.append(out / "fig6_score_vs_loaded_q.png")
     summary = out / "summary.md"
-    summary.write_text(f"# socc evaluate: {archive.path.name}\n\n{score_table(evaluation)}\n\n"
+    write_text(summary, f"# socc evaluate: {archive.path.name}\n\n{score_table(evaluation)}\n\n"
                        f"The first {evaluation.first_scored} pulses are the reference (not scored).\n")
     written.append(summary)
     return written

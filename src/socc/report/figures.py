@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..io.outputs import save_figure
+
 __all__ = ["pulse_figure", "pulse_trend_figure", "LABEL_COLOURS"]
 
 LABEL_COLOURS = {0: "#4c72b0", 1: "#dd8452", 2: "#c44e52", 3: "#8c1c13", 4: "#999999", 5: "#8172b3"}
@@ -66,7 +68,7 @@ def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None):
     name = batch.cavities[cavity]
     ax_a.set_title(title or f"cavity {name}, pulse {batch.pulse_id[pulse]}")
     if path is not None:
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path)
         plt.close(fig)
     return fig
 
@@ -105,6 +107,6 @@ def pulse_trend_figure(batch, truth=None, cavity=0, flattop=None, path=None):
     ax.set_title(f"cavity {batch.cavities[cavity]}: pulse by pulse")
     axes[-1].set_xlabel("pulse id")
     if path is not None:
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path)
         plt.close(fig)
     return fig
