@@ -116,3 +116,23 @@ def test_evaluate_prints_all_methods_and_writes_the_report(tmp_path, capsys):
         del f["truth"]
     assert main(["evaluate", str(nominal)]) == 2
     assert "no /truth" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-3", "0", "eight"])
+def test_detect_refuses_a_meaningless_threshold(tmp_path, capsys, value):
+    """Regression: `--threshold nan` disabled every alarm and --fail-on-alarm exited 0."""
+    assert main(["detect", "x.h5", "-o", str(tmp_path / "d.csv"), "--threshold", value]) == 2
+    err = capsys.readouterr().err
+    assert "--threshold" in err and err.count("\n") == 1
+
+
+def test_detect_refuses_options_that_do_not_apply(tmp_path, capsys):
+    archive = tmp_path / "a.h5"
+    assert main(["simulate", "--cavities", "1", "--pulses", "60", "-o", str(archive)]) == 0
+    capsys.readouterr()
+    assert main(["detect", str(archive), "-o", str(tmp_path / "d.csv"), "--evaluator", "rule"]) == 2
+    assert "does not apply" in capsys.readouterr().err
+    assert main(["detect", str(archive), "-o", str(tmp_path / "d.csv"), "--evaluator", "svm", "--threshold", "5"]) == 2
+    assert "--threshold applies" in capsys.readouterr().err
+    assert main(["evaluate", str(archive), "--methods", "physics:rule"]) == 2
+    assert "does not apply" in capsys.readouterr().err

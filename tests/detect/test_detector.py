@@ -125,3 +125,128 @@ def test_scoring_follows_the_contract():
     assert score.false_alarms == 1 and score.nominal_pulses == 4
     assert score.false_trips == 1 and score.fault_pulses == 1
     assert score.as_row()["false alarms"] == "1 / 4"
+
+
+# -- no silent blind spots (regressions of the review) ---------------------------------------
+
+def _with_probe(batch, probe):
+    from socc import PulseBatch
+
+    return PulseBatch(batch.forward, probe, reflected=batch.reflected, sample_rate_hz=batch.sample_rate_hz,
+                      pulse_id=batch.pulse_id, cavities=batch.cavities)
+
+
+@pytest.fixture(scope="module")
+def nominal_station():
+    from socc.cavity import Station, StationConfig
+    from socc.cavity.scenarios import records_to_batch
+
+    rng = np.random.default_rng(3)
+    config = StationConfig.tesla(4, rng)
+    station = Station(config, rng)
+    return records_to_batch([station.step(0.85 * config.quench_limit) for _ in range(64)], config), config
+
+
+@pytest.mark.parametrize("method", ["physics", "subspace", "greybox", "loaded-q"])
+def test_probe_glitches_and_clips_raise_no_quench_alarm_in_any_method(nominal_station, method):
+    """Regression: subspace and greybox alarmed on one-sample probe glitches that the fault
+    namer recognised; physics and loaded-q on glitches in the decay. Every method now bridges
+    them before identifying, and an ADC clip (a component stuck at its extreme) is invalid."""
+    batch, config = nominal_station
+    reference, base = batch.select(slice(0, 60)), batch.select(slice(60, 61))
+    probes = []
+    for position in (300, 700, 900, 1200, 1450, 1600):  # fill, flattop, decay
+        for size in (-0.3, -0.05, 0.05, 0.3):
+            probe = base.probe[0].copy()
+            probe[:, position] += size * config.quench_limit
+            probes.append(probe)
+    glitches = len(probes)
+    for length in (2, 3, 10, 100):  # ADC saturation of I at the record's extreme
+        probe = base.probe[0].copy()
+        top = probe.real.max(axis=1, keepdims=True)
+        window = slice(1100, 1100 + length)
+        probe[:, window] = np.maximum(probe[:, window].real, top) + 1j * probe[:, window].imag
+        probes.append(probe)
+    n = len(probes)
+    from socc import PulseBatch
+
+    faulty = PulseBatch(np.repeat(base.forward, n, 0), np.stack(probes), reflected=np.repeat(base.reflected, n, 0),
+                        sample_rate_hz=base.sample_rate_hz, pulse_id=100 + np.arange(n), cavities=base.cavities)
+    decisions = Detector(method).fit(reference).decide(faulty)
+    assert not decisions.alarm.any(), np.argwhere(decisions.alarm)
+    assert (decisions.fault[:glitches] == "probe-glitch").mean() > 0.9
+    assert (decisions.status[-2:] == "invalid").all()  # stuck for 10 and 100 samples
+
+
+@pytest.mark.parametrize("options", [{"threshold": np.nan}, {"threshold": np.inf}, {"threshold": -1.0},
+                                     {"threshold": 0.0}, {"min_shift_hz": np.nan}, {"threshold": "8"}])
+def test_meaningless_evaluator_parameters_are_refused_by_name(ramp, options):
+    """Regression: threshold=nan disabled every alarm."""
+    batch, _ = ramp
+    name = next(iter(options))
+    with pytest.raises(ValueError, match=name):
+        Detector(evaluator_options=options).fit(batch)
+    from socc.detect import PaperRule, SVMEvaluator
+
+    with pytest.raises(ValueError, match="sigmas"):
+        Detector("subspace", PaperRule(sigmas=np.nan)).fit(batch)
+    with pytest.raises(ValueError, match="C must"):
+        Detector(evaluator=SVMEvaluator(C=np.nan)).fit(batch)
+
+
+def test_pulses_of_another_rate_or_length_are_refused(ramp):
+    """Regression: a 9.03 MHz batch judged against a 1 MHz reference alarmed on every pulse,
+    a 0.5 MHz one never."""
+    from socc import PulseBatch
+
+    batch, _ = ramp
+    detector = Detector().fit(batch)
+    part = batch.select(slice(60, 62))
+    other_rate = PulseBatch(part.forward, part.probe, sample_rate_hz=9.03e6, cavities=part.cavities)
+    with pytest.raises(ValueError, match="9.03e\\+06 Hz.*1e\\+06 Hz"):
+        detector.decide(other_rate)
+    shorter = PulseBatch(part.forward[..., :1000], part.probe[..., :1000], sample_rate_hz=1e6, cavities=part.cavities)
+    with pytest.raises(ValueError, match="1000 samples.*1820-sample"):
+        detector.decide(shorter)
+
+
+def test_detector_is_a_scikit_learn_estimator(ramp):
+    from sklearn.base import clone
+
+    from socc.detect import ThresholdEvaluator
+
+    batch, _ = ramp
+    given = ThresholdEvaluator(threshold=6.0)
+    detector = Detector("physics", given, reference_pulses=40)
+    assert detector.get_params()["reference_pulses"] == 40
+    copy = clone(detector).set_params(reference_pulses=45)
+    assert copy.reference_pulses == 45 and detector.reference_pulses == 40
+    detector.fit(batch)
+    assert not hasattr(given, "reference_")  # the passed evaluator is not fitted in place
+    assert detector.evaluator_ is not given and detector.evaluator_.threshold_ == 6.0
+    part = batch.select(slice(60, 70))
+    assert np.array_equal(detector.score(part).alarm, detector.decide(part).alarm)  # alias kept
+
+
+def test_one_name_means_one_detector_in_detect_and_evaluate(tmp_path, ramp):
+    """Regression: `socc evaluate --methods greybox` ran the paper's rule, `socc detect
+    --method greybox` the threshold: now both use the method's default evaluator."""
+    from socc.detect import DEFAULT_EVALUATOR
+    from socc.io import ArchiveWriter, read_detections
+    from socc.pipelines import detect_archive, evaluate_archive, parse_method
+
+    batch, truth = ramp
+    path = tmp_path / "ramp.h5"
+    part, part_truth = batch.select(slice(0, 90)), truth.select(slice(0, 90))
+    with ArchiveWriter(path, part.cavities, part.n_samples, truth=True, quench_limit=truth.quench_limit) as writer:
+        writer.append(part, part_truth)
+    for method in ("physics", "loaded-q"):
+        assert parse_method(method) == (method, DEFAULT_EVALUATOR[method])
+        detect_archive(path, tmp_path / f"{method}.csv", method=method)
+        table = read_detections(tmp_path / f"{method}.csv")
+        evaluation = evaluate_archive(path, [method])
+        scored = table["status"] != "reference"
+        assert np.array_equal(table["alarm"][scored].reshape(-1, 4)[-40:].astype(bool),
+                              evaluation.alarm[method][-40:])
+    with pytest.raises(ValueError, match="does not apply"):
+        parse_method("greybox:rule")

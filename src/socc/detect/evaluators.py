@@ -29,6 +29,8 @@ TWO_PI = 2 * np.pi
 
 def _positive(name, value, *, allow_zero=False):
     """A finite number > 0 (>= 0 with ``allow_zero``), or ValueError naming the parameter."""
+    if isinstance(value, (str, bytes, bool, np.bool_)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
     try:
         number = float(value)
     except (TypeError, ValueError):

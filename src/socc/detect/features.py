@@ -21,12 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from .._threads import runs
 from ..pulses import PulseBatch
 from ..sysid import identify
 from ..sysid.pulse_status import scan_pulses
+from ._rows import decay_loaded_q_rows, spike_rows, summaries
 
 __all__ = ["PulseFeatures", "pulse_features", "decay_loaded_q", "FEATURE_METHODS"]
 
@@ -65,93 +65,55 @@ class PulseFeatures:
 
 
 def decay_loaded_q(probe, stop, sample_time, f0_hz, *, skip=5, length=None):
-    """Loaded Q from the log-amplitude slope of the decay after ``stop`` (batched)."""
+    """Loaded Q from the log-amplitude slope of the decay after ``stop`` (batched): from ``skip``
+    samples after it over ``length`` (default 300 us), where ``|V|`` exceeds 5 % of its peak;
+    NaN where fewer than 10 samples are left."""
     probe = np.asarray(probe)
-    n = probe.shape[-1]
+    shape, n = probe.shape[:-1], probe.shape[-1]
     length = int(round(300e-6 / sample_time)) if length is None else int(length)
-    index = np.arange(n)
-    first = stop[..., None] + skip
-    mask = (index >= first) & (index < first + length)
-    amplitude = np.abs(probe)
-    with np.errstate(all="ignore"):
-        mask &= amplitude > 0.05 * np.max(amplitude, axis=-1, keepdims=True)
-        logs = np.log(np.where(mask, amplitude, 1.0))
-        t = index * sample_time
-        w = mask.astype(float)
-        count = w.sum(-1)
-        mt = (w * t).sum(-1) / count
-        ml = (w * logs).sum(-1) / count
-        slope = (w * (t - mt[..., None]) * (logs - ml[..., None])).sum(-1) / (w * (t - mt[..., None]) ** 2).sum(-1)
-        w12 = -slope
-        ql = 2 * np.pi * f0_hz / (2 * w12)
-    return np.where(count >= 10, ql, np.nan)
+    flat = np.ascontiguousarray(probe.reshape(-1, n), dtype=np.complex128)
+    stops = np.ascontiguousarray(np.broadcast_to(stop, shape).reshape(-1), dtype=np.int64)
+    return decay_loaded_q_rows(flat, stops, float(sample_time), float(f0_hz), int(skip), length).reshape(shape)
 
 
-@njit(cache=True)
-def _robust_means(trace, weights, k_sigma):
-    """Per row and weight set: the weighted mean of the trace after one pass dropping samples
-    more than ``k_sigma`` weighted standard deviations away. weights (n_sets, batch, n)."""
-    n_sets, batch, n = weights.shape
-    out = np.full((n_sets, batch), np.nan)
-    for s in range(n_sets):
-        for b in range(batch):
-            total = 0.0
-            square = 0.0
-            norm = 0.0
-            for i in range(n):
-                w = weights[s, b, i]
-                v = trace[b, i]
-                if w > 0 and np.isfinite(v):
-                    total += w * v
-                    square += w * v * v
-                    norm += w
-            if norm <= 0:
-                continue
-            mean = total / norm
-            spread = np.sqrt(max(square / norm - mean * mean, 0.0))
-            total = 0.0
-            norm = 0.0
-            for i in range(n):
-                w = weights[s, b, i]
-                v = trace[b, i]
-                if w > 0 and np.isfinite(v) and abs(v - mean) <= k_sigma * spread + 1e-12:
-                    total += w * v
-                    norm += w
-            if norm > 0:
-                out[s, b] = total / norm
-    return out
+def _as_complex128(batch: PulseBatch) -> PulseBatch:
+    """The batch with complex128 waveforms (one conversion, so every kernel has one dtype and
+    the fast and general paths compute alike whatever the archive stores)."""
+    if batch.probe.dtype == np.complex128 and batch.forward.dtype == np.complex128 and (
+            batch.reflected is None or batch.reflected.dtype == np.complex128):
+        return batch
+    wide = lambda x: None if x is None else x.astype(np.complex128)
+    return PulseBatch(wide(batch.forward), wide(batch.probe), reflected=wide(batch.reflected),
+                      sample_rate_hz=batch.sample_rate_hz, pulse_id=batch.pulse_id, timestamp=batch.timestamp,
+                      setpoint=batch.setpoint, cavities=batch.cavities, f0_hz=batch.f0_hz, station=batch.station)
 
 
-def _spikes(probe, on):
-    """Spike mask (second difference 10 x the pulse's mean level) and the glitch score
-    (largest second difference over that level), inside the RF pulse away from its edges."""
-    second = np.zeros(probe.shape)
-    second[..., 1:-1] = np.abs(probe[..., 2:] - 2 * probe[..., 1:-1] + probe[..., :-2])
-    inside = on.copy()
-    inside[..., 1:] &= on[..., :-1]
-    inside[..., :-1] &= on[..., 1:]
-    values = np.where(inside, second, 0.0)
-    with np.errstate(all="ignore"):
-        level = values.sum(-1, keepdims=True) / np.maximum(inside.sum(-1, keepdims=True), 1)
-        score = values.max(-1) / np.maximum(level[..., 0], 1e-12)
-    return values > 10 * level + 1e-12, score
+def _with_probe(batch: PulseBatch, probe) -> PulseBatch:
+    return PulseBatch(batch.forward, probe, reflected=batch.reflected, sample_rate_hz=batch.sample_rate_hz,
+                      pulse_id=batch.pulse_id, timestamp=batch.timestamp, setpoint=batch.setpoint,
+                      cavities=batch.cavities, f0_hz=batch.f0_hz, station=batch.station)
 
 
 def repair_glitches(batch: PulseBatch, max_length: int, scan=None):
-    """Bridge probe glitches by linear interpolation; returns (batch, glitched-sample mask).
+    """Bridge probe glitches by linear interpolation; returns (batch, glitched-sample mask,
+    glitch score per waveform).
 
-    A glitch is the span between spikes of the second difference closer than ``max_length``
-    samples (its two edges); it and two samples either side are replaced.
+    Spikes are searched inside the RF pulse and in the decay (:func:`._rows.spike_row`). A
+    glitch is the span between spikes closer than ``max_length`` samples (its two edges); it
+    and two samples either side are replaced.
     """
     scan = scan_pulses(batch.probe, batch.forward) if scan is None else scan
-    index = np.arange(batch.n_samples)
-    on = (index >= scan[4][..., None]) & (index < scan[5][..., None])
-    spikes, _ = _spikes(batch.probe, on)
+    n = batch.n_samples
+    flat = np.ascontiguousarray(batch.probe.reshape(-1, n), dtype=np.complex128)
+    spikes = np.zeros(flat.shape, bool)
+    score = spike_rows(flat, np.ascontiguousarray(scan[4].reshape(-1), dtype=np.int64),
+                       np.ascontiguousarray(scan[5].reshape(-1), dtype=np.int64), spikes)
+    spikes = spikes.reshape(batch.shape)
+    score = score.reshape(batch.shape[:2])
     mask = np.zeros(spikes.shape, bool)
     if not spikes.any():
-        return batch, mask
+        return batch, mask, score
     probe = batch.probe.copy()
-    n = batch.n_samples
     for p, c in zip(*np.nonzero(spikes.any(-1))):
         where = np.flatnonzero(spikes[p, c])
         groups = np.split(where, np.flatnonzero(np.diff(where) > max_length) + 1)
@@ -161,10 +123,7 @@ def repair_glitches(batch: PulseBatch, max_length: int, scan=None):
             probe[p, c, a:b + 1] = np.interp(t, [a - 1, b + 1], probe[p, c, [a - 1, b + 1]].real) + 1j * np.interp(
                 t, [a - 1, b + 1], probe[p, c, [a - 1, b + 1]].imag)
             mask[p, c, a:b + 1] = True
-    repaired = PulseBatch(batch.forward, probe, reflected=batch.reflected, sample_rate_hz=batch.sample_rate_hz,
-                          pulse_id=batch.pulse_id, timestamp=batch.timestamp, setpoint=batch.setpoint,
-                          cavities=batch.cavities, f0_hz=batch.f0_hz, station=batch.station)
-    return repaired, mask
+    return _with_probe(batch, probe), mask, score
 
 
 def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="auto", fast=True) -> PulseFeatures:
@@ -172,10 +131,14 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
 
     ``fast`` uses the compiled single-pass kernel (:mod:`socc.detect._fast`) for the physics and
     loaded-Q features, and the general path below for pulses with a probe glitch and for the
-    other methods; both compute the same quantities (tested against each other).
+    other methods; both compute the same quantities through the same row functions
+    (:mod:`._rows`; tested against each other). Every method sees the probe with its glitches
+    bridged (a one-sample spike or a short clip is a fault of the measurement, not of the
+    cavity), and names them (``glitch``).
     """
     if method not in FEATURE_METHODS:
         raise ValueError(f"unknown detection method {method!r}; expected one of {FEATURE_METHODS}")
+    batch = _as_complex128(batch)
     scan = scan_pulses(batch.probe, batch.forward)
     if fast and method in ("physics", "loaded-q"):
         return _fast_features(batch, method, calibration, scan)
@@ -213,7 +176,7 @@ def _fast_features(batch, method, calibration, scan):
                     drive_gain=np.asarray(gain), loaded_q=ql, rf_stop=scan[5].astype(float), detuning_step=step,
                     glitch=glitch)
     spiky = ok & (spikes > 0)
-    if method == "physics" and spiky.any():
+    if spiky.any():
         pulses = np.flatnonzero(spiky.any(axis=1))
         general = _general_features(batch.select(pulses), method, calibration,
                                     tuple(x[pulses] for x in scan))
@@ -227,25 +190,18 @@ def _fast_features(batch, method, calibration, scan):
 
 def _general_features(batch, method, calibration, scan) -> PulseFeatures:
     shape = batch.shape[:2]
-    stop = scan[5]
+    start, stop = scan[4], scan[5]
     ts = batch.sample_time
-    nan = np.full(shape, np.nan)
-    ql = decay_loaded_q(batch.probe, stop, ts, batch.f0_hz)
-    _, glitch = _spikes(batch.probe, (np.arange(batch.n_samples) >= scan[4][..., None])
-                        & (np.arange(batch.n_samples) < stop[..., None]))
+    n = batch.n_samples
     window = max(4, 2 * int(round(16e-6 / ts)))
-    original = batch
-    if method == "physics":
-        batch, repaired = repair_glitches(batch, int(round(64e-6 / ts)), scan)
+    batch, repaired, glitch = repair_glitches(batch, int(round(64e-6 / ts)), scan)
+    ql = decay_loaded_q(batch.probe, stop, ts, batch.f0_hz)
     inv = identify(batch, "inverse", calibration=calibration, keep_traces=True, fits=False, scan=scan)
     status = inv.status
     trace_w12, trace_dw = inv.extra["half_bandwidth_trace"], inv.extra["detuning_trace"]
-    n = batch.n_samples
     index = np.arange(n)
-    start = scan[4]
-    on = (index >= start[..., None]) & (index < stop[..., None])
-    clean = np.ones(on.shape, bool)
-    if method == "physics" and repaired.any():
+    clean = np.ones(batch.shape, bool)
+    if repaired.any():  # trace samples whose window reads a bridged sample are left out
         kernel = np.ones(2 * window + 1)
         clean = ~(np.apply_along_axis(lambda row: np.convolve(row, kernel, mode="same"), -1,
                                       repaired.astype(float)) > 0)
@@ -254,31 +210,21 @@ def _general_features(batch, method, calibration, scan) -> PulseFeatures:
     strided = ((index - window // 2) % TRACE_STRIDE) == 0
     trace_w12 = np.where(strided, trace_w12, np.nan)
     trace_dw = np.where(strided, trace_dw, np.nan)
-    weight = np.where(on & clean & np.isfinite(trace_w12), np.abs(batch.probe) ** 2, 0.0)
-    rank = np.cumsum(on, axis=-1)
-    late = on & (rank > 0.75 * on.sum(-1, keepdims=True))
-    decay_len = int(round(150e-6 / ts))
-    decay = (index >= stop[..., None] + 3) & (index < stop[..., None] + 3 + decay_len)
-    decay_weight = np.where(decay & clean & np.isfinite(trace_w12), np.abs(batch.probe) ** 2, 0.0)
-    flat = lambda x: np.ascontiguousarray(x.reshape(-1, n), dtype=float)
-    w12, w12_late, w12_decay = (x.reshape(shape) for x in _robust_means(
-        flat(trace_w12), np.stack([flat(weight), flat(np.where(late, weight, 0.0)), flat(decay_weight)]), 6.0))
-    # detuning step: the last quarter of the RF pulse against its second quarter
-    second_quarter = on & (rank > 0.25 * on.sum(-1, keepdims=True)) & (rank <= 0.5 * on.sum(-1, keepdims=True))
-    dw, first_half, second_half = (x.reshape(shape) for x in _robust_means(
-        flat(trace_dw), np.stack([flat(weight), flat(np.where(second_quarter, weight, 0.0)),
-                                  flat(np.where(late, weight, 0.0))]), 6.0))
-    detuning_step = second_half - first_half
-    batch = original
+    weight = np.where(clean & np.isfinite(trace_w12), np.abs(batch.probe) ** 2, 0.0)
+    rows = lambda x, dtype=float: np.ascontiguousarray(x.reshape((-1,) + x.shape[2:]), dtype=dtype)
+    means = summaries(rows(trace_w12), rows(trace_dw), rows(weight), rows(start, np.int64), rows(stop, np.int64),
+                      int(round(150e-6 / ts))).reshape(shape + (5,))
+    w12, w12_late, w12_decay, dw, detuning_step = (means[..., i] for i in range(5))
     if method == "physics":
         eigenvalue = -w12 + 1j * dw
     elif method in ("subspace", "greybox"):
-        result = identify(batch, method, calibration=calibration, fits=False)
+        result = identify(batch, method, calibration=calibration, fits=False, scan=scan)
         eigenvalue = result.eigenvalues[..., 0]
         status = result.status
     else:
-        eigenvalue = nan + 0j
+        eigenvalue = np.full(shape, np.nan + 0j)
+    ok = status == "ok"
     return PulseFeatures(method=method, status=status, eigenvalue=eigenvalue, half_bandwidth=w12,
                          half_bandwidth_late=w12_late, half_bandwidth_decay=w12_decay, detuning=dw,
                          drive_gain=np.asarray(inv.drive_gain), loaded_q=ql, rf_stop=stop.astype(float),
-                         detuning_step=detuning_step, glitch=glitch, f0_hz=batch.f0_hz)
+                         detuning_step=detuning_step, glitch=np.where(ok, glitch, np.nan), f0_hz=batch.f0_hz)
