@@ -43,6 +43,19 @@ def station(pulses, seed=8101):
     return config, out
 
 
+def false_alarms(rate, seed=8301, pulses=20000, limit=30.0):
+    """One cavity (limit 30 MV/m) under SOCC while the detector's decisions also carry random
+    alarms at ``rate`` per pulse."""
+    rng = np.random.default_rng(seed)
+    config = StationConfig.tesla(1, rng, quench_limit=[limit])
+    loop = ClosedLoop(config, rng, false_alarm_rate=rate, false_alarm_rng=np.random.default_rng(seed + 1))
+    result = loop.run(pulses).arrays()
+    law = loop.controllers[0]
+    setpoint = result["setpoint"][:, 0]
+    return {"mean": setpoint[-5000:].mean(), "min": setpoint.min(), "hard": int((result["label"] == 3).sum()),
+            "alarms": int(result["alarm"].sum()), "floor": law.floor, "proven": law.proven}
+
+
 def find_limits(seed=8201, cavities=32):
     rng = np.random.default_rng(seed)
     config = StationConfig.tesla(cavities, rng)
@@ -65,6 +78,17 @@ def main():
     walk = one_cavity(0.0, 8001, policy="walk")
     lines += ["", f"The LCLS-II-style walk (0.2 MV/m every 30 s) on the same cavity: 95 % reached at pulse "
                   f"{walk['reach']}, mean field over the last 500 pulses {walk['mean']:.1%}.", ""]
+    lines += ["**Random false alarms** (one cavity, limit 30 MV/m, 20,000 controlled pulses = 33 minutes at 10 Hz; "
+              "the detector's decisions also alarm at random on the given share of pulses, whatever the gradient). "
+              "Before the proven-gradient hold the law walked this cavity down to 7.7 MV/m at 1 % and 1 MV/m at 5 %:", "",
+              "| false-alarm rate | alarms | mean set point, last 5,000 pulses | lowest set point | hard quenches |",
+              "| ---: | ---: | ---: | ---: | ---: |"]
+    for rate in (0.0, 0.001, 0.01, 0.05):
+        r = false_alarms(rate)
+        lines.append(f"| {rate:.1%} | {r['alarms']} | {r['mean']:.2f} MV/m ({r['mean'] / 30:.1%}) | "
+                     f"{r['min']:.2f} MV/m | {r['hard']} |")
+    lines += ["", f"The law's floor is {r['floor']:.1f} MV/m (half the limiter value); alarms at or below the proven "
+                  "gradient (the start, or the last that ran 100 pulses clean) hold the set point, state `suspect`.", ""]
     pulses = 10000
     config, runs = station(pulses)
     socc, seconds = runs["socc"]

@@ -227,3 +227,13 @@ def test_identify_names_a_drive_gain_of_the_wrong_shape(lorentz_batch):
     batch = lorentz_batch[0].select(slice(0, 1))
     with pytest.raises(IdentificationError, match="drive_gain shaped"):
         identify(batch, "inverse", drive_gain=[1.0, 2.0, 3.0])
+
+
+def test_the_identify_function_does_not_hide_a_module():
+    """Regression: `socc.sysid.identify` was both a function and a module."""
+    import importlib
+
+    import socc.sysid
+
+    assert callable(socc.sysid.identify)
+    assert importlib.import_module("socc.sysid.identification").identify is socc.sysid.identify

@@ -331,7 +331,7 @@ def test_order2_poles_match_the_general_eigenvalue_path(rng):
 
     from socc.sysid.model import StateSpaceModel
 
-    identify_module = sys.modules["socc.sysid.identify"]
+    identify_module = sys.modules["socc.sysid.identification"]
     A = rng.normal(scale=0.6, size=(200, 2, 2)) + 0.3 * np.eye(2)
     C = rng.normal(size=(200, 2, 2))
     A[0] = np.diag([0.9, 0.95])   # real poles

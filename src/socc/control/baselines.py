@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .socc import _flag
+
 __all__ = ["FixedLimiter", "SlowWalk"]
 
 
@@ -13,13 +15,15 @@ class FixedLimiter:
             raise ValueError(f"fraction must be in (0, 1], got {fraction}")
         self.quench_limit = float(quench_limit)
         self._setpoint = fraction * self.quench_limit
-        self.audit = []
+        self.audit = ()  # a fixed policy has nothing to record
 
     @property
     def setpoint(self):
         return self._setpoint
 
     def update(self, quench, valid=True):
+        _flag("quench", quench, allow_none=True)
+        _flag("valid", valid)
         return self._setpoint
 
 
@@ -36,13 +40,15 @@ class SlowWalk:
         self.step, self.every, self.back_off = float(step), int(every), int(back_off)
         self.hard_max = 1.1 * self.quench_limit if hard_max is None else float(hard_max)
         self.count = 0
-        self.audit = []
+        self.audit = ()  # a fixed policy has nothing to record
 
     @property
     def setpoint(self):
         return self._setpoint
 
     def update(self, quench, valid=True):
+        quench = _flag("quench", quench, allow_none=True)
+        valid = _flag("valid", valid)
         if quench:
             self._setpoint -= self.back_off * self.step
             self.count = 0

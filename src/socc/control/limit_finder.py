@@ -23,7 +23,11 @@ subtracted from the estimate, and half of it is added in quadrature to its uncer
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
+
+from .socc import _flag
 
 __all__ = ["LimitFinder"]
 
@@ -55,7 +59,7 @@ class LimitFinder:
         self.dwell = 0
         self.pulses = 0
         self.detections = 0
-        self.audit = []
+        self.audit = deque(maxlen=10_000)  # (pulse, before, after, quench, valid, reason), bounded
 
     @property
     def setpoint(self) -> float:
@@ -93,6 +97,8 @@ class LimitFinder:
     def update(self, quench, valid=True, field=None) -> float:
         """Take the decision of the pulse just measured (``field``: its measured flattop
         amplitude, MV/m, if known) and return the next set point."""
+        quench = _flag("quench", quench, allow_none=True)
+        valid = _flag("valid", valid)
         self.pulses += 1
         before = self._setpoint
         measured = None if field is None or not np.isfinite(field) else float(field)

@@ -57,10 +57,16 @@ class ClosedLoop:
         Detection method (default "physics").
     policy_options : dict
         Passed to every controller.
+    false_alarm_rate : float
+        Probability that a valid pulse's decision is turned into an alarm at random, whatever
+        the cavity does (0 by default): how the set-point law copes with a detector that alarms
+        whether or not the gradient was raised.
+    false_alarm_rng : numpy.random.Generator, optional
+        Source of those random alarms (needed when the rate is not 0).
     """
 
     def __init__(self, config, rng, *, policy="socc", limiter=None, start_fraction=0.85, reference_pulses=50,
-                 method="physics", policy_options=None):
+                 method="physics", policy_options=None, false_alarm_rate=0.0, false_alarm_rng=None):
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r}; expected one of {sorted(POLICIES)}")
         self.config, self.rng, self.policy = config, rng, policy
@@ -73,6 +79,11 @@ class ClosedLoop:
         options = dict(policy_options or {})
         self.controllers = [POLICIES[policy](s, q, **options) for s, q in zip(self.start, self.limiter)]
         self.reference_pulses = reference_pulses
+        if not 0 <= false_alarm_rate < 1:
+            raise ValueError(f"false_alarm_rate must be in [0, 1), got {false_alarm_rate!r}")
+        if false_alarm_rate and not isinstance(false_alarm_rng, np.random.Generator):
+            raise ValueError("false_alarm_rate needs false_alarm_rng, a numpy.random.Generator")
+        self.false_alarm_rate, self.false_alarm_rng = float(false_alarm_rate), false_alarm_rng
         self.result = LoopResult()
         self.records = []
 
@@ -90,6 +101,8 @@ class ClosedLoop:
         batch = records_to_batch([record], self.config)
         decisions = self.detector.decide(batch)
         alarm, status = decisions.alarm[0], decisions.status[0]
+        if self.false_alarm_rate:
+            alarm = alarm | ((self.false_alarm_rng.random(alarm.shape) < self.false_alarm_rate) & (status == "ok"))
         flat = slice(self.config.timing.fill_end, self.config.timing.flattop_end)
         field = np.abs(record.probe[:, flat]).mean(axis=1)
         for c, controller in enumerate(self.controllers):

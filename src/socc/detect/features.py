@@ -147,7 +147,7 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
 
 def _fast_features(batch, method, calibration, scan):
     from ..sysid import physics_fit
-    from ..sysid.identify import _prepare_forward
+    from ..sysid.identification import _prepare_forward
     from ..sysid.pulse_status import pulse_status
     from ._fast import fused_features
 

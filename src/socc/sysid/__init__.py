@@ -7,7 +7,7 @@ from .subspace import minimum_samples, moesp, n4sid
 __all__ = ["StateSpaceModel", "moesp", "n4sid", "minimum_samples", "kalman_gain"]
 
 from .calibration import Calibration, calibrate, rf_windows  # noqa: E402
-from .identify import METHODS, Identification, identify, nrmse_fit  # noqa: E402
+from .identification import METHODS, Identification, identify, nrmse_fit  # noqa: E402
 from .physics import inverse_traces, physics_fit  # noqa: E402
 from .pulse_status import pulse_status  # noqa: E402
 from .regression import estimate_initial_state, regress_input_matrices  # noqa: E402
