@@ -199,7 +199,7 @@ def cmd_detect(args) -> int:
     with _progress(info.n_pulses, "detect") as bar:
         counts = detect_archive(args.archive, output, method=args.method, evaluator=args.evaluator,
                                 reference_pulses=args.reference_pulses, threshold=args.threshold,
-                                overwrite=args.overwrite, progress=bar.update)
+                                overwrite=args.overwrite, progress=bar.update, follow=not args.no_follow)
     status = ", ".join(f"{k} {v}" for k, v in sorted(counts["status"].items()))
     print(f"wrote {counts['rows']} rows to {output}: {counts['alarms']} alarms ({status})")
     return 1 if args.fail_on_alarm and counts["alarms"] else EXIT_OK
@@ -224,7 +224,7 @@ def cmd_evaluate(args) -> int:
     scored = max(info.n_pulses - args.reference_pulses, 0) * len(specs)
     with _progress(scored, "evaluate") as bar:
         evaluation = evaluate_archive(args.archive, specs, reference_pulses=args.reference_pulses,
-                                      progress=bar.update)
+                                      progress=bar.update, follow=not args.no_follow)
     print(f"{info.path}: {info.n_pulses} pulses x {info.n_cavities} cavities; the first "
           f"{args.reference_pulses} are the reference")
     print(score_table(evaluation))
@@ -249,6 +249,92 @@ def cmd_run(args) -> int:
     print("\n".join(lines))
     print(f"\nwrote {output} and {report}/")
     return EXIT_OK
+
+
+def _run_until_stopped(target, stop, ready=None):
+    """Run ``target`` in a thread; Ctrl-C or SIGTERM (recorded by the deferred handlers) ask it
+    to ``stop``. Returns when it has finished; re-raises what it raised."""
+    import threading
+
+    from ._signals import requested
+
+    failure = []
+
+    def work():
+        try:
+            target()
+        except BaseException as error:  # handed to the main thread
+            failure.append(error)
+
+    thread = threading.Thread(target=work, name="socc-service", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(0.2)
+        if requested():
+            stop()
+            thread.join(30)
+            break
+    if failure:
+        raise failure[0]
+
+
+def cmd_ioc(args) -> int:
+    from .service.ioc import ReplayIOC, SimulatedIOC
+
+    if args.replay:
+        if args.truth or args.write_config:
+            raise _UsageError("socc ioc: error: --truth and --write-config belong to the simulated station, not --replay")
+        ioc = ReplayIOC(args.prefix, args.replay, rate=args.rate, pulses=args.pulses, hard_max=args.hard_max)
+        print(f"socc ioc: replaying {args.replay} ({ioc.pulses} pulses, {len(ioc.names)} cavities) as {args.prefix} at "
+              f"{args.rate:g} pulses/s; Ctrl-C stops", flush=True)
+        _run_until_stopped(ioc.run, ioc.stop)
+        print(f"socc ioc: served {ioc.served} pulses")
+        return EXIT_OK
+    ioc = SimulatedIOC(args.prefix, args.cavities, args.seed, scenario=args.scenario, rate=args.rate,
+                       pulses=args.pulses, truth=args.truth, hard_max=args.hard_max)
+    if args.write_config:
+        ioc.write_config(args.write_config)
+        print(f"wrote the station configuration for socc serve to {args.write_config}")
+    print(f"socc ioc: {args.cavities} cavities as {args.prefix}C1..C{args.cavities} at {args.rate:g} pulses/s "
+          f"({args.scenario}, seed {args.seed}); Ctrl-C stops", flush=True)
+    _run_until_stopped(ioc.run, ioc.stop)
+    print(f"socc ioc: served {ioc.served} pulses" + (f", truth in {args.truth}" if args.truth else ""))
+    return EXIT_OK
+
+
+def cmd_serve(args) -> int:
+    from .service.config import ServiceConfig, load_config
+    from .service.serve import StationService
+
+    if args.config:
+        config = load_config(args.config, cavities=args.cavities)
+    elif args.cavities:
+        config = ServiceConfig.default(args.cavities)
+    else:
+        raise _UsageError("socc serve: error: give --config station.toml or --cavities N")
+    service = StationService(args.prefix, config, mode=args.mode, acf=args.acf, archive=args.archive,
+                             state_file=args.state, audit=args.audit)
+    print(f"socc serve: station {args.prefix} ({len(config.cavities)} cavities), mode {args.mode}; "
+          f"publishing {args.prefix}SOCC:* and {args.prefix}<cavity>:SOCC:*; Ctrl-C stops", flush=True)
+    _run_until_stopped(service.run, service.stop)
+    print(f"socc serve: stopped after {service.heartbeat} heartbeats; missed pulses {service.missed}")
+    return EXIT_OK
+
+
+def _prefix(text):
+    if not text or not text.endswith(":") or any(ch.isspace() for ch in text):
+        raise argparse.ArgumentTypeError(f"a PV prefix ends in ':' and has no spaces, e.g. SIM:A1:, got {text!r}")
+    return text
+
+
+def _rate(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected pulses per second, got {text!r}") from None
+    if not 0 < value <= 100:
+        raise argparse.ArgumentTypeError(f"a pulse rate must be within (0, 100] Hz, got {text}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -289,6 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="alarm threshold in robust sigmas, a finite number > 0 (threshold evaluator; default 8)")
     detect.add_argument("--overwrite", action="store_true")
     detect.add_argument("--fail-on-alarm", action="store_true", help="exit 1 when any alarm was raised")
+    detect.add_argument("--no-follow", action="store_true",
+                        help="judge every pulse against the first reference (default: follow slow drifts, as socc serve)")
     detect.set_defaults(func=cmd_detect)
 
     evaluate = sub.add_parser("evaluate", help="score detectors against an archive's /truth, side by side")
@@ -296,6 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--methods", default="physics:threshold,physics:svm,subspace:rule,subspace:svm,loaded-q:threshold",
                           help="comma-separated METHOD[:EVALUATOR]")
     evaluate.add_argument("--reference-pulses", type=_positive_int, default=50)
+    evaluate.add_argument("--no-follow", action="store_true", help="judge every pulse against the first reference")
     evaluate.add_argument("--report", default=None, help="folder for the figures and summary")
     evaluate.set_defaults(func=cmd_evaluate)
 
@@ -318,6 +407,33 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--cavities", type=_cavity_count, default=8)
     demo.add_argument("--seed", type=int, default=1)
     demo.set_defaults(func=cmd_demo, sample_rate=1e6)
+
+    ioc = sub.add_parser("ioc", help="serve socc's simulated station over EPICS PV Access (docs/pv-interface.md)")
+    ioc.add_argument("--prefix", type=_prefix, required=True, help="station prefix, ending in ':' (e.g. SIM:A1:)")
+    ioc.add_argument("--cavities", type=_cavity_count, default=8)
+    ioc.add_argument("--seed", type=int, default=0)
+    ioc.add_argument("--scenario", choices=sorted(SCENARIOS), default="nominal")
+    ioc.add_argument("--rate", type=_rate, default=10.0, help="pulses per second (default 10)")
+    ioc.add_argument("--pulses", type=_positive_int, default=None, help="stop after this many pulses")
+    ioc.add_argument("--truth", default=None, help="write the simulator's truth of every served pulse (HDF5)")
+    ioc.add_argument("--write-config", default=None, metavar="FILE",
+                     help="write a station configuration (TOML) for socc serve: names, tested limits, hard maxima")
+    ioc.add_argument("--replay", default=None, metavar="ARCHIVE",
+                     help="serve a recorded pulse archive instead of the simulator (its pulse ids and times)")
+    ioc.add_argument("--hard-max", type=_positive_number, default=None,
+                     help="the station's own set-point ceiling, MV/m (default 1.2 x the highest true limit)")
+    ioc.set_defaults(func=cmd_ioc)
+
+    serve = sub.add_parser("serve", help="the quench detector and SOCC on a live station over EPICS PV Access")
+    serve.add_argument("--prefix", type=_prefix, required=True, help="station prefix, ending in ':'")
+    serve.add_argument("--config", default=None, help="station configuration (TOML, docs/service.md)")
+    serve.add_argument("--cavities", type=_cavity_count, default=None, help="without --config: cavities C1..Cn")
+    serve.add_argument("--mode", choices=("monitor", "advise", "control"), default="monitor")
+    serve.add_argument("--acf", default=None, help="EPICS access-security file for MODE and RELEARN")
+    serve.add_argument("--archive", default=None, metavar="DIR", help="record every pulse and decision (rotating archives)")
+    serve.add_argument("--state", default=None, metavar="FILE", help="keep the learnt reference across restarts")
+    serve.add_argument("--audit", default=None, metavar="FILE", help="audit log (JSON lines; default: stderr log)")
+    serve.set_defaults(func=cmd_serve)
     return parser
 
 

@@ -49,11 +49,14 @@ def _fit(archive, method, evaluator, reference_pulses, rng, options=None):
 
 
 def detect_archive(path, output, *, method="physics", evaluator=None, reference_pulses=50,
-                   threshold=None, overwrite=False, chunk=64, progress=None, rng=None):
+                   threshold=None, overwrite=False, chunk=64, progress=None, rng=None, follow=True):
     """Write the detection table of every pulse of ``path`` to ``output``; returns counts.
 
     The table is written as ``<output>.partial`` and renamed when every pulse is done
-    (:func:`socc.io.partial_output`); ``output`` may not be the archive itself.
+    (:func:`socc.io.partial_output`); ``output`` may not be the archive itself. With ``follow``
+    (the default) the reference follows slow drifts as ``socc serve`` does
+    (:meth:`socc.detect.Detector.update`: the same decisions as the service on the same
+    pulses); without, every pulse is judged against the first reference.
     """
     options = {} if threshold is None else {"threshold": threshold}
     with open_archive(path) as archive, partial_output(output, [path], overwrite=overwrite,
@@ -62,8 +65,9 @@ def detect_archive(path, output, *, method="physics", evaluator=None, reference_
         alarms = rows = 0
         statuses = {}
         with DetectionWriter(temporary, overwrite=True) as writer:
+            judge = detector.update if follow else detector.decide
             for start in range(0, archive.info.n_pulses, chunk):
-                decisions = detector.decide(archive.batch(start, start + chunk))
+                decisions = judge(archive.batch(start, start + chunk))
                 writer.append(decisions)
                 alarms += int(decisions.alarm.sum())
                 rows += decisions.alarm.size
@@ -89,7 +93,8 @@ class Evaluation:
     first_scored: int = 0
 
 
-def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chunk=64, progress=None, rng=None):
+def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chunk=64, progress=None, rng=None,
+                     follow=True):
     """Score each ``method:evaluator`` of ``specs`` on ``path`` (which must carry ``/truth``).
 
     The reference pulses are learned from and not scored (their status is ``reference``).
@@ -107,8 +112,9 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
             method, evaluator = parse_method(spec)
             detector = _fit(archive, method, evaluator, reference_pulses, rng)
             alarms, scores, statuses, r1, r2 = [], [], [], [], []
+            judge = detector.update if follow else detector.decide
             for start in range(reference_pulses, archive.info.n_pulses, chunk):
-                decisions = detector.decide(archive.batch(start, start + chunk))
+                decisions = judge(archive.batch(start, start + chunk))
                 alarms.append(decisions.alarm)
                 scores.append(decisions.score)
                 statuses.append(decisions.status)

@@ -49,7 +49,7 @@ def test_an_interrupted_detect_leaves_only_a_partial_table(archive, tmp_path, ca
     from socc.detect import Detector
 
     calls = {"n": 0}
-    original = Detector.decide
+    original = Detector.update
 
     def interrupt_on_the_second_chunk(self, batch, *args, **kwargs):
         calls["n"] += 1
@@ -57,7 +57,7 @@ def test_an_interrupted_detect_leaves_only_a_partial_table(archive, tmp_path, ca
             raise KeyboardInterrupt
         return original(self, batch, *args, **kwargs)
 
-    monkeypatch.setattr(Detector, "decide", interrupt_on_the_second_chunk)
+    monkeypatch.setattr(Detector, "update", interrupt_on_the_second_chunk)
     table = tmp_path / "d.csv"
     table.write_text("an older table the user keeps\n")
     assert main(["detect", str(archive), "-o", str(table), "--overwrite"]) == 130

@@ -221,6 +221,21 @@ class SOCCController:
         """Current set point, MV/m."""
         return self._setpoint
 
+    def follow(self, setpoint: float, reason: str = "the set point was changed outside the law") -> float:
+        """Take ``setpoint`` (MV/m) as the current set point: an operator or the station changed
+        it. The law goes on from there (within its floor and hard maximum); audited."""
+        if isinstance(setpoint, (bool, np.bool_, str)) or not np.isfinite(setpoint):
+            raise ValueError(f"setpoint must be a finite number, got {setpoint!r}")
+        before = self._setpoint
+        target = min(max(float(setpoint), self.floor), self.hard_max)
+        self._setpoint = target
+        self.history.append(target)
+        record = AuditRecord(self.pulse, before, target, None, True, f"{reason}: following it", self.state)
+        self.audit.append(record)
+        if self.audit_sink is not None:
+            self.audit_sink(record)
+        return target
+
     def _rise(self) -> float:
         # the limit estimate may be wrong by `uncertainty`: the steps are already at their
         # smallest from (1 - uncertainty) of it on

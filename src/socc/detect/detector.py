@@ -100,10 +100,28 @@ class Detector(BaseEstimator):
         a finite number in the evaluator's range.
     rng : numpy.random.Generator, optional
         Jitters the artificial quenches that train the SVM.
+    memory_pulses : int
+        Memory of :meth:`update`'s drift following, pulses (default 600, one minute at 10 Hz):
+        each accepted pulse moves the medians by ``1 / memory_pulses`` of its difference.
+    accept_sigmas : float
+        A pulse moves the reference only when every quench feature is within this many robust
+        sigmas of it (default 3, well below the alarm threshold).
+    guard_pulses : int
+        Nor within this many pulses after an alarm on the cavity (default 50).
+
+    Notes
+    -----
+    :meth:`decide` is pure: every decision depends on its own pulse and the reference.
+    :meth:`update` is the streaming form the service and the archive tools share: it decides
+    pulse after pulse and then lets the reference follow slow drifts (temperature, coupler
+    heating, calibration) through the accepted pulses only, so that a quench onset, which
+    raises the half bandwidth over a few pulses, never enters it; :meth:`relearn` re-learns
+    chosen cavities from their next pulses (after an intervention or a logged coupler move).
     """
 
     def __init__(self, method="physics", evaluator=None, *, reference_pulses=50, discriminate=False,
-                 calibration="auto", evaluator_options=None, rng=None):
+                 calibration="auto", evaluator_options=None, rng=None, memory_pulses=600, accept_sigmas=3.0,
+                 guard_pulses=50):
         self.method = method
         self.evaluator = evaluator
         self.reference_pulses = reference_pulses
@@ -111,6 +129,9 @@ class Detector(BaseEstimator):
         self.calibration = calibration
         self.evaluator_options = evaluator_options
         self.rng = rng
+        self.memory_pulses = memory_pulses
+        self.accept_sigmas = accept_sigmas
+        self.guard_pulses = guard_pulses
 
     def _validate(self):
         if self.method not in METHODS:
@@ -124,6 +145,12 @@ class Detector(BaseEstimator):
             raise ValueError(f"calibration must be 'auto', True or False, got {self.calibration!r}")
         if self.rng is not None and not isinstance(self.rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator or None, got {type(self.rng).__name__}")
+        for name, value, low in (("memory_pulses", self.memory_pulses, 1), ("guard_pulses", self.guard_pulses, 0)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if isinstance(self.accept_sigmas, (bool, np.bool_, str)) or not (
+                np.isfinite(self.accept_sigmas) and self.accept_sigmas > 0):
+            raise ValueError(f"accept_sigmas must be a finite number > 0, got {self.accept_sigmas!r}")
         options = {} if self.evaluator_options is None else self.evaluator_options
         if not isinstance(options, dict):
             raise ValueError(f"evaluator_options must be a dict, got {type(options).__name__}")
@@ -142,8 +169,13 @@ class Detector(BaseEstimator):
         return {"r1": ref.median["eigenvalue_real"] - features.eigenvalue.real,
                 "r2": ref.median["eigenvalue_imag"] - features.eigenvalue.imag}
 
-    def fit(self, batch: PulseBatch) -> "Detector":
-        """Learn the reference from the first ``reference_pulses`` pulses of ``batch``."""
+    def fit(self, batch: PulseBatch, partial: bool = False) -> "Detector":
+        """Learn the reference from the first ``reference_pulses`` pulses of ``batch``.
+
+        A cavity with fewer than 5 usable pulses among them (RF off, invalid, its waveforms
+        missing) is an error, unless ``partial``: then it is left to :meth:`relearn` from its
+        next usable pulses in :meth:`update` (``socc serve`` on a station with a broken channel).
+        """
         evaluator = self._validate()
         if not isinstance(batch, PulseBatch):
             raise TypeError(f"fit needs a PulseBatch, got {type(batch).__name__}")
@@ -153,8 +185,9 @@ class Detector(BaseEstimator):
         reference_batch = batch.select(slice(0, count))
         features = _chunked_features(reference_batch, self.method, self.calibration)
         valid = features.status == "ok"
-        if not np.all(valid.sum(axis=0) >= 5):
-            bad = [batch.cavities[i] for i in np.flatnonzero(valid.sum(axis=0) < 5)]
+        short = np.flatnonzero(valid.sum(axis=0) < 5)
+        if short.size and (not partial or short.size == batch.n_cavities):
+            bad = [batch.cavities[i] for i in short]
             raise ValueError(f"fewer than 5 usable reference pulses for cavities {bad} (RF off or invalid)")
         self.reference_ = NominalReference.learn(self._feature_dict(features), valid, MIN_SPREAD)
         self.sample_time_ = batch.sample_time
@@ -171,12 +204,17 @@ class Detector(BaseEstimator):
             quench = {k: np.concatenate([p[k] for p in parts]) for k in ("r1", "r2")}
             nominal = {k: np.where(valid, v, np.nan) for k, v in nominal.items()}
         self.evaluator_ = evaluator.fit(self.reference_, nominal, quench)
+        n_cav = batch.n_cavities
+        self.since_alarm_ = np.full(n_cav, np.iinfo(np.int64).max // 2)
+        self.relearning_ = [None] * n_cav  # per cavity: feature rows collected for a new reference
+        for c in short:  # partial: learnt from their next usable pulses
+            self.relearning_[c] = []
+        self.updates_ = np.zeros(n_cav, np.int64)
         return self
 
     # -- deciding -------------------------------------------------------------------------
     def _check(self, batch):
-        if not hasattr(self, "reference_"):
-            raise NotFittedError("this Detector is not fitted; call fit(batch) with the reference pulses first")
+        self._check_fitted()
         if not isinstance(batch, PulseBatch):
             raise TypeError(f"decide needs a PulseBatch, got {type(batch).__name__}")
         if batch.cavities != self.cavities_:
@@ -206,8 +244,87 @@ class Detector(BaseEstimator):
         scikit-learn, ``score`` returns a figure of merit, not decisions)."""
         return self.decide(batch, chunk)
 
+    # -- streaming ------------------------------------------------------------------------
+    def relearn(self, cavities=None) -> "Detector":
+        """Re-learn the reference of ``cavities`` (names or indices; all by default) from their
+        next ``reference_pulses`` usable pulses in :meth:`update` (status ``reference``)."""
+        self._check_fitted()
+        indices = range(len(self.cavities_)) if cavities is None else [self._cavity_index(c) for c in cavities]
+        for c in indices:
+            self.relearning_[c] = []
+        return self
+
+    def _cavity_index(self, cavity):
+        if isinstance(cavity, (int, np.integer)) and not isinstance(cavity, (bool, np.bool_)):
+            if not 0 <= cavity < len(self.cavities_):
+                raise ValueError(f"cavity index {cavity} out of range for {len(self.cavities_)} cavities")
+            return int(cavity)
+        if cavity not in self.cavities_:
+            raise ValueError(f"unknown cavity {cavity!r}; the detector knows {list(self.cavities_)}")
+        return self.cavities_.index(cavity)
+
+    def update(self, batch: PulseBatch, chunk: int = 32) -> Decisions:
+        """Decide on ``batch`` pulse after pulse, following slow drifts (see the class notes).
+
+        Deciding an archive in chunks and a live station pulse by pulse give the same decisions:
+        the reference a pulse is judged against depends only on the pulses before it.
+        """
+        self._check(batch)
+        parts = []
+        for start in range(0, batch.n_pulses, chunk):
+            part = batch.select(slice(start, start + chunk))
+            features = pulse_features(part, self.method, calibration=self.calibration)
+            parts.extend(self._stream(part, features, p) for p in range(part.n_pulses))
+        return _join(parts)
+
+    def _stream(self, batch, features, p):
+        one = _take(features, p)
+        decisions = self._judge(batch.select(p), one)
+        status, alarm = decisions.status[0], decisions.alarm[0]
+        values = self._feature_dict(one)
+        ok = status == "ok"
+        relearn = np.array([rows is not None for rows in self.relearning_])
+        if relearn.any():
+            status = status.copy()
+            for c in np.flatnonzero(relearn):
+                if ok[c]:
+                    self.relearning_[c].append({name: v[0, c] for name, v in values.items()})
+                    if len(self.relearning_[c]) >= self.reference_pulses:
+                        self._refit(c)
+                status[c] = "reference" if ok[c] else status[c]
+            alarm = alarm & ~relearn
+            decisions = Decisions(**{**decisions.__dict__, "status": status[None], "alarm": alarm[None]})
+        self.since_alarm_ = np.where(alarm, 0, self.since_alarm_ + 1)
+        accepted = ok & ~relearn & ~alarm & (decisions.fault[0] == "") & (self.since_alarm_ > self.guard_pulses)
+        if accepted.any():
+            quiet = np.ones_like(accepted)
+            for name, v in one.quench_features().items():
+                z = self.reference_.z(name, v[0])
+                quiet &= np.isfinite(z) & (np.abs(z) < self.accept_sigmas)
+            accepted &= quiet
+            if accepted.any():
+                self.reference_.follow(values, accepted, 1.0 / self.memory_pulses)
+                self.updates_ += accepted
+        return decisions
+
+    def _refit(self, c):
+        rows = self.relearning_[c]
+        for name in self.reference_.median:
+            column = np.array([row[name] for row in rows])
+            fresh = NominalReference.learn({name: column[:, None]}, np.ones((len(rows), 1), bool), MIN_SPREAD)
+            self.reference_.median[name][c] = fresh.median[name][0]
+            self.reference_.spread[name][c] = fresh.spread[name][0]
+        self.reference_.count[c] = len(rows)
+        self.relearning_[c] = None
+
+    def _check_fitted(self):
+        if not hasattr(self, "reference_"):
+            raise NotFittedError("this Detector is not fitted; call fit(batch) with the reference pulses first")
+
     def _decide(self, batch):
-        features = pulse_features(batch, self.method, calibration=self.calibration)
+        return self._judge(batch, pulse_features(batch, self.method, calibration=self.calibration))
+
+    def _judge(self, batch, features):
         residuals = self._residuals(features)
         score, alarm = self.evaluator_.evaluate(features, residuals)
         fault = name_faults(features, self.reference_, batch.sample_time)
@@ -234,6 +351,15 @@ def _chunked_features(batch, method, calibration, chunk=32):
     fields = {name: np.concatenate([getattr(p, name) for p in parts])
               for name in PulseFeatures.__dataclass_fields__ if name not in ("method", "f0_hz")}
     return PulseFeatures(method=method, f0_hz=parts[0].f0_hz, **fields)
+
+
+def _take(features, p):
+    """The features of pulse ``p`` alone (arrays shaped (1, n_cavities))."""
+    from .features import PulseFeatures
+
+    fields = {name: getattr(features, name)[p:p + 1]
+              for name in PulseFeatures.__dataclass_fields__ if name not in ("method", "f0_hz")}
+    return PulseFeatures(method=features.method, f0_hz=features.f0_hz, **fields)
 
 
 def _join(parts):

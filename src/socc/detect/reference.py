@@ -4,15 +4,16 @@ The paper sets the nominal eigenvalues to the mean of 50 consecutive nominal pul
 learns, per cavity and feature, the median and the spread (1.4826 x the median absolute
 deviation, so that a few odd pulses among the reference cannot inflate or shift it), with a
 floor on the spread (``min_spread``) so that a very quiet reference does not turn noise into
-alarms. It can follow slow drifts by updating on accepted nominal pulses (exponential
-forgetting with ``memory`` pulses).
+alarms. It can follow slow drifts by moving toward accepted nominal pulses (exponential
+forgetting).
 
 Flat residuals under set-point and detuning changes (the paper's open problem): the
 ``physics`` features do not depend on the detuning by construction (the energy balance of the
 cavity equation), nor on the gradient (the cavity is linear below its quench limit), so one
 reference holds across set-point changes of +/-20 % and static detuning of +/-50 Hz (measured
 in benchmarks/bench_detection.py). The black-box eigenvalues do depend on both; for them the
-reference is the paper's, and the detuning dependence shows in the evaluation.
+reference is the paper's, and the detuning dependence shows in the evaluation. Slow drifts are
+followed by :meth:`socc.detect.Detector.update` through :meth:`NominalReference.follow`.
 """
 
 from __future__ import annotations
@@ -63,12 +64,13 @@ class NominalReference:
         """Standardised residual ``(values - median) / spread``."""
         return (values - self.median[name]) / self.spread[name]
 
-    def update(self, features: dict, accepted: np.ndarray, memory: int = 500):
-        """Follow slow drifts: move the medians toward accepted nominal pulses."""
-        rate = 1.0 / memory
+    def follow(self, features: dict, accepted: np.ndarray, rate: float):
+        """Follow slow drifts: move the medians of the ``accepted`` cavities (bool (n_cavities,))
+        by ``rate`` of their difference to this pulse's ``features`` (name -> (1, n_cavities));
+        the spreads stay (a re-learn estimates them anew)."""
         for name in self.median:
-            values = np.where(accepted, features[name], np.nan)
-            for row in values:
-                ok = np.isfinite(row)
-                self.median[name] = np.where(ok, (1 - rate) * self.median[name] + rate * np.nan_to_num(row),
+            values = np.asarray(features[name])[0]
+            ok = accepted & np.isfinite(values)
+            if ok.any():
+                self.median[name] = np.where(ok, self.median[name] + rate * (np.where(ok, values, 0) - self.median[name]),
                                              self.median[name])

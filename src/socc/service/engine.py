@@ -1,0 +1,260 @@
+"""The decisions of ``socc serve`` for one station, without any I/O (the PV layer wires it).
+
+Per pulse (:meth:`StationEngine.on_pulse`): the assembled waveforms become a one-pulse
+:class:`~socc.PulseBatch` (cavities whose waveforms did not all arrive get NaN and the status
+``missing``); while ``learning``, complete usable pulses are collected until the detector's
+reference is fitted; then every pulse is decided by :meth:`socc.detect.Detector.update` (the
+code ``socc detect`` runs on archives: the same decisions on the same pulses) and, in
+``advise`` and ``control`` mode, each cavity's :class:`~socc.control.SOCCController` takes its
+decision. In ``control`` mode the engine asks for a set-point write only when the safety rules
+of the contract allow it: never above the cavity's hard maximum, never more than
+``rise_limit`` above the station's read-back set point, never on a pulse whose status is not
+``ok``, never while learning or ``holding`` (no complete pulse for ``stale_s``:
+:meth:`StationEngine.on_tick`), and not again right after the station refused a write.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..pulses import PulseBatch
+
+__all__ = ["StationEngine", "PulseResult", "MODES", "STATES", "STATUSES"]
+
+MODES = ("monitor", "advise", "control")
+STATES = ("starting", "learning", "running", "holding", "stopped")
+STATUSES = ("ok", "reference", "no-rf", "invalid", "missing")
+RETRY_PULSES = 10  # a refused write is not retried for this many pulses
+
+
+@dataclass
+class PulseResult:
+    """What the service publishes and does for one pulse (arrays over cavities)."""
+
+    pulse_id: int
+    timestamp: float
+    alarm: np.ndarray
+    status: np.ndarray
+    score: np.ndarray
+    half_bandwidth_hz: np.ndarray
+    setpoint: np.ndarray                     # the law's set point (NaN in monitor mode)
+    writes: dict = field(default_factory=dict)   # cavity index -> MV/m to write now
+    reasons: dict = field(default_factory=dict)  # cavity index -> why (the law's audit reason)
+    state: str = "running"
+    batch: PulseBatch | None = None          # for the archive
+    decided: bool = True                     # False: no cavity could be decided (counts as missed)
+
+
+class StationEngine:
+    """Detector, reference and set-point laws of one station.
+
+    Parameters
+    ----------
+    config : ServiceConfig
+    sample_rate_hz, f0_hz : float
+        Of the station's waveforms (its ``SAMPLE_RATE`` and ``RF_FREQ`` PVs).
+    mode : str
+        One of :data:`MODES`.
+    detector : Detector, optional
+        A fitted detector to start from (a restart with saved state); else one is learnt.
+    """
+
+    def __init__(self, config, sample_rate_hz, f0_hz=1.3e9, *, mode="monitor", detector=None, laws=None):
+        from ..detect import Detector
+
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        self.config = config
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.f0_hz = float(f0_hz)
+        self.n = len(config.cavities)
+        options = dict(config.detector)
+        threshold = options.pop("threshold", None)
+        if threshold is not None:
+            options["evaluator_options"] = {"threshold": threshold}
+        self._detector_options = options
+        self.detector = detector if detector is not None else Detector(**options)
+        self.state = "running" if detector is not None else "learning"
+        self._reference = []
+        self.mode = mode
+        self.laws = list(laws) if laws is not None else [None] * self.n
+        self.readback = np.full(self.n, np.nan)        # the station's set points, MV/m
+        self.written = np.full(self.n, np.nan)         # what socc wrote last, MV/m
+        self._in_flight = np.zeros(self.n, np.int64)   # pulses since that write, until the read-back shows it
+        self._refused = np.zeros(self.n, np.int64)     # pulses to wait after a refused write
+        self.last_complete = None                      # time of the last complete pulse
+        self.shape_errors = 0
+        if mode != "monitor":
+            self.set_mode(mode)
+
+    # -- inputs besides pulses --------------------------------------------------------------
+    def set_mode(self, mode) -> None:
+        """Change the mode; entering ``advise`` or ``control`` starts each cavity's law from the
+        station's read-back set point (bumpless)."""
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; allowed: {list(MODES)}")
+        if mode != "monitor":
+            missing = [c for c in self.config.cavities if c not in self.config.limits]
+            if missing:
+                raise ValueError(f"mode {mode!r} needs the tested limit of every cavity ([limits]); missing: {missing}")
+            if self.mode == "monitor":
+                self.laws = [None] * self.n  # made from the read-back set points at the next pulse
+        self.mode = mode
+
+    def _new_law(self, c):
+        from ..control import SOCCController
+
+        name = self.config.cavities[c]
+        limit = self.config.limits.get(name)
+        if limit is None:
+            raise ValueError(f"cavity {name} has no [limits] entry: advise and control need its tested limit")
+        hard_max = self.config.hard_max_of(name)
+        start = self.readback[c] if np.isfinite(self.readback[c]) else 0.85 * limit
+        start = min(start, 0.999 * limit)
+        options = dict(self.config.socc)
+        options.setdefault("max_rise", self.config.rise_limit)
+        return SOCCController(start, limit, hard_max=max(hard_max, limit), **options)
+
+    def set_readback(self, c, value) -> None:
+        """The station's set point of cavity ``c`` (its ``SP`` PV), MV/m."""
+        self.readback[c] = float(value)
+        if np.isfinite(self.written[c]) and abs(self.readback[c] - self.written[c]) <= 1e-6:
+            self.written[c] = np.nan   # socc's write has been applied
+            self._in_flight[c] = 0
+
+    def refused(self, c) -> None:
+        """The station refused the last write to cavity ``c``: do not retry blindly."""
+        self._refused[c] = RETRY_PULSES
+
+    def relearn(self) -> None:
+        """Learn the reference anew from the next pulses (after an intervention)."""
+        self.state = "learning"
+        self._reference = []
+
+    def on_tick(self, now) -> str:
+        """Called regularly: ``holding`` when no complete pulse came for ``stale_s``."""
+        if self.state in ("running", "learning") and self.last_complete is not None:
+            if now - self.last_complete > self.config.stale_s:
+                self.state = "holding"
+        return self.state
+
+    # -- pulses ---------------------------------------------------------------------------
+    def batch_of(self, pulse) -> PulseBatch:
+        """The one-pulse batch of an assembled pulse (NaN waveforms for absent cavities)."""
+        channels = self.config.channels
+        present = np.flatnonzero(pulse.present)
+        lengths = [v.shape[-1] for v in pulse.parts.values()]
+        n_samples = max(lengths) if lengths else 2
+        if present.size:
+            n_samples = pulse.parts[(channels.waveforms[0], 0, present[0])].shape[-1]
+        waves = {}
+        for name in channels.waveforms:
+            if present.size == self.n:  # one conversion per waveform for all cavities
+                wave = channels.combine(np.stack([pulse.parts[(name, 0, c)] for c in range(self.n)]),
+                                        np.stack([pulse.parts[(name, 1, c)] for c in range(self.n)]))
+            else:
+                wave = np.full((self.n, n_samples), np.nan + 0j)
+                if present.size:
+                    wave[present] = channels.combine(np.stack([pulse.parts[(name, 0, c)] for c in present]),
+                                                     np.stack([pulse.parts[(name, 1, c)] for c in present]))
+            waves[name] = wave
+        setpoint = np.where(np.isfinite(self.readback), self.readback, np.nan)
+        return PulseBatch(waves["forward"][None], waves["probe"][None],
+                          reflected=waves["reflected"][None] if "reflected" in waves else None,
+                          sample_rate_hz=self.sample_rate_hz, pulse_id=[pulse.pulse_id],
+                          timestamp=[pulse.timestamp], setpoint=setpoint[None], cavities=self.config.cavities,
+                          f0_hz=self.f0_hz, station=self.config.name)
+
+    def on_pulse(self, pulse, now) -> PulseResult:
+        """Decide one assembled pulse (see the module notes)."""
+        n = self.n
+        nan = np.full(n, np.nan)
+        batch = self.batch_of(pulse)
+        present = pulse.present
+        if present.any():
+            self.last_complete = now if present.all() else self.last_complete
+            if self.state == "holding" and present.all():
+                self.state = "running" if hasattr(self.detector, "reference_") else "learning"
+        self._refused = np.maximum(self._refused - 1, 0)
+        if self.state == "learning" or not hasattr(self.detector, "reference_"):
+            return self._learn(pulse, batch, nan)
+        try:
+            decisions = self.detector.update(batch)
+        except ValueError:  # the station changed its waveforms (length): learn anew
+            self.shape_errors += 1
+            self.relearn()
+            return self._learn(pulse, batch, nan)
+        status = decisions.status[0].astype(object)
+        status[~present] = "missing"
+        alarm = decisions.alarm[0] & present
+        score = np.where(present, decisions.score[0], np.nan)
+        half_bw = np.where(present, decisions.half_bandwidth[0] / (2 * np.pi), np.nan)
+        result = PulseResult(pulse.pulse_id, pulse.timestamp, alarm, status.astype(str), score, half_bw, nan.copy(),
+                             state=self.state, batch=batch, decided=bool(present.any()))
+        if self.mode != "monitor":
+            self._laws(result, present)
+        return result
+
+    def _learn(self, pulse, batch, nan):
+        status = np.where(pulse.present, "reference", "missing")
+        if self._reference and batch.n_samples != self._reference[0].n_samples:
+            self._reference = []  # the station changed its waveforms: start the collection again
+        if pulse.present.any():  # a cavity whose waveforms are missing is learnt later (partial fit)
+            self._reference.append(batch)
+        if len(self._reference) >= int(self._detector_options.get("reference_pulses", 50)):
+            from .. import concatenate
+
+            reference = concatenate(self._reference)
+            try:
+                from sklearn.base import clone
+
+                self.detector = clone(self.detector).fit(reference, partial=True)
+                self.state = "running"
+            except ValueError:  # not enough usable pulses (RF off): keep learning on fresh ones
+                pass
+            self._reference = []
+        return PulseResult(pulse.pulse_id, pulse.timestamp, np.zeros(self.n, bool), status.astype(str), nan.copy(),
+                           nan.copy(), nan.copy(), state="learning", batch=batch, decided=bool(pulse.present.any()))
+
+    def _laws(self, result, present):
+        status = result.status
+        for c in range(self.n):
+            if self.laws[c] is None:
+                self.laws[c] = self._new_law(c)
+            law = self.laws[c]
+            seen = self.readback[c]
+            if self.mode != "control" or not np.isfinite(seen):
+                continue
+            if np.isfinite(self.written[c]):
+                if self._in_flight[c] < 3:
+                    self._in_flight[c] += 1    # still on its way: the read-back lags a pulse or two
+                    continue
+                else:
+                    self.written[c] = np.nan   # never applied: the station keeps its own
+            # someone else moved the set point (an operator, the station's clamp): follow it
+            if abs(seen - law.setpoint) > 1e-6:
+                law.follow(seen)
+        for c, law in enumerate(self.laws):
+            if status[c] == "missing":
+                law.update(None)
+            elif status[c] in ("reference", "no-rf", "invalid"):
+                law.update(False, valid=False)
+            else:
+                law.update(bool(result.alarm[c]), valid=True)
+            result.setpoint[c] = law.setpoint
+            result.reasons[c] = law.audit[-1].reason if law.audit else ""
+        if self.mode != "control" or self.state != "running":
+            return
+        for c, law in enumerate(self.laws):
+            if status[c] != "ok" or self._refused[c] or not np.isfinite(self.readback[c]):
+                continue
+            hard_max = self.config.hard_max_of(self.config.cavities[c])
+            target = min(law.setpoint, hard_max, self.readback[c] + self.config.rise_limit)
+            if target < law.setpoint - 1e-9:  # what the station will really run
+                law.follow(target, f"clamped by the rise limit or hard maximum to {target:.4f} MV/m")
+            if abs(target - self.readback[c]) > 1e-9:
+                result.writes[c] = float(target)
+                self.written[c] = float(target)
+                self._in_flight[c] = 0

@@ -1,0 +1,423 @@
+"""``socc serve``: the quench detector and SOCC on a live station over EPICS PV Access.
+
+Threads: p4p's client calls back with every waveform update (queued with its arrival time);
+one engine thread assembles pulses (:mod:`.assembly`), decides them (:mod:`.engine`) and posts
+socc's PVs (:mod:`.pvs`); a writer thread makes the set-point puts (a put that blocks or fails
+never stalls the decisions; a refused one is reported and not retried blindly); a recorder
+thread appends to the rotating archives (:mod:`.recorder`). Puts to socc's own PVs (MODE,
+RELEARN) are validated, checked against the access-security file and written to the audit log,
+then applied by the engine thread. The service survives restarts of the station IOC and of the
+network (the client reconnects; a restarted pulse counter starts a fresh assembly; stale data
+mean ``holding``) and its own (``--state FILE`` keeps the learnt reference).
+"""
+
+from __future__ import annotations
+
+import logging
+import pickle
+import queue
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .access import AccessControl
+from .assembly import STATION, PulseAssembler
+from .audit import AuditLog
+from .engine import MODES, StationEngine
+from .pvs import ServicePVs
+
+__all__ = ["StationService", "StationUnreachable"]
+
+_log = logging.getLogger("socc.service")
+STATE_FORMAT = "socc-service-state"
+
+
+class StationUnreachable(RuntimeError):
+    """The station's PVs did not answer in time."""
+
+
+class StationService:
+    """One station's ``socc serve``.
+
+    Parameters
+    ----------
+    prefix : str
+        The station prefix ``{P}`` (ends in ``:``).
+    config : ServiceConfig
+    mode : str
+        Starting mode (:data:`~socc.service.engine.MODES`).
+    acf : path, optional
+        EPICS access-security file for the writable PVs.
+    archive : path, optional
+        Folder for the rotating pulse archives.
+    state_file : path, optional
+        Where the learnt reference and the laws' evidence are kept across restarts.
+    audit : path, optional
+        The audit log (JSON lines); default: the ``socc.audit`` logger.
+    client_conf, server_conf : dict, optional
+        p4p configuration (EPICS_PVA_* keys) of the client and the server; default: the
+        process environment.
+    isolate : bool
+        socc's own PVs on loopback with a random port only (tests): see :attr:`conf` once
+        :attr:`ready` is set.
+    """
+
+    def __init__(self, prefix, config, *, mode="monitor", acf=None, archive=None, state_file=None, audit=None,
+                 client_conf=None, server_conf=None, discovery_timeout=None, isolate=False):
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode != "monitor":
+            missing = [c for c in config.cavities if c not in config.limits]
+            if missing:
+                raise ValueError(f"mode {mode!r} needs the tested limit of every cavity ([limits]); missing: {missing}")
+        self.prefix = prefix
+        self.config = config
+        self.mode = mode
+        self.access = AccessControl(acf, group=config.access_group)
+        self.archive = None if archive is None else Path(archive)
+        self.state_file = None if state_file is None else Path(state_file)
+        self.audit = AuditLog(audit)
+        self.client_conf, self.server_conf = client_conf, server_conf
+        self.isolate = bool(isolate)
+        self.discovery_timeout = discovery_timeout
+        self.commands = queue.Queue()
+        self.parts = queue.Queue()
+        self.writes = queue.Queue()
+        self.records = queue.Queue(maxsize=200)
+        self.stopping = threading.Event()
+        self.ready = threading.Event()
+        self.missed = 0
+        self.latencies = []          # the last 10,000 latencies, ms (bounded)
+        self.heartbeat = 0
+        self.recorder_dropped = 0
+        self.errors = 0
+        self.vector_sum = False
+        self.engine = None
+        self._subscriptions = []
+        self._threads = []
+
+    # -- start-up ---------------------------------------------------------------------------
+    def _get(self, name, timeout):
+        return self.context.get(name, timeout=timeout)
+
+    def _discover(self):
+        """Wait for the station: its sample rate, RF frequency, which set points it has, beam."""
+        started = time.monotonic()
+        channels = self.config.channels
+        while not self.stopping.is_set():
+            try:
+                rate = float(self._get(channels.pv("sample_rate", self.prefix), 2.0))
+                f0 = float(self._get(channels.pv("rf_frequency", self.prefix), 2.0))
+                break
+            except Exception as error:  # TimeoutError, Disconnected: the station is not (yet) there
+                if self.discovery_timeout is not None and time.monotonic() - started > self.discovery_timeout:
+                    raise StationUnreachable(f"station {self.prefix}: {channels.pv('sample_rate', self.prefix)} did "
+                                             f"not answer within {self.discovery_timeout:g} s ({error})") from None
+                _log.info("waiting for station %s (%s)", self.prefix, error)
+        else:
+            return None
+        kind = self.config.station_type
+        if kind == "auto":
+            try:
+                self._get(channels.pv("setpoint", self.prefix, self.config.cavities[0]), 1.0)
+                kind = "per-cavity"
+            except Exception:
+                kind = "vector-sum"
+        self.vector_sum = kind == "vector-sum"
+        try:
+            self._get(channels.pv("beam_current", self.prefix), 0.5)
+            self.has_beam = True
+        except Exception:
+            self.has_beam = False
+        return rate, f0
+
+    def _load_state(self, rate):
+        if self.state_file is None or not self.state_file.exists():
+            return None
+        try:
+            with open(self.state_file, "rb") as handle:
+                state = pickle.load(handle)
+        except Exception as error:
+            _log.warning("state file %s unreadable (%s): learning anew", self.state_file, error)
+            return None
+        if (state.get("format") != STATE_FORMAT or tuple(state.get("cavities", ())) != self.config.cavities
+                or state.get("sample_rate_hz") != rate or state.get("prefix") != self.prefix):
+            _log.warning("state file %s belongs to another station or rate: learning anew", self.state_file)
+            return None
+        return state
+
+    def save_state(self):
+        """Keep the learnt reference and the laws' evidence (atomically: a rename)."""
+        if self.state_file is None or self.engine is None or not hasattr(self.engine.detector, "reference_"):
+            return
+        state = {"format": STATE_FORMAT, "version": 1, "prefix": self.prefix, "cavities": self.config.cavities,
+                 "sample_rate_hz": self.engine.sample_rate_hz, "detector": self.engine.detector,
+                 "proven": [None if law is None else law.proven for law in self.engine.laws], "saved": time.time()}
+        temporary = self.state_file.with_name(self.state_file.name + ".partial")
+        with open(temporary, "wb") as handle:
+            pickle.dump(state, handle)
+        temporary.replace(self.state_file)
+
+    def _warm_up(self, rate):
+        """Compile and exercise the detector's kernels before the first live pulse."""
+        from ..cavity import PulseTiming, Station, StationConfig
+        from ..cavity.scenarios import records_to_batch
+        from ..detect import Detector
+
+        rng = np.random.default_rng(0)
+        config = StationConfig.tesla(2, rng, timing=PulseTiming(sample_rate_hz=rate))
+        station = Station(config, rng)
+        batch = records_to_batch([station.step(0.8 * config.quench_limit) for _ in range(12)], config)
+        options = dict(self.engine._detector_options, reference_pulses=10)
+        detector = Detector(**options).fit(batch)
+        detector.update(batch.select(slice(10, 12)))
+        detector.update(batch.select(11))
+
+    def _make_pvs(self):
+        pvs = ServicePVs(self.prefix, self.config.cavities, vector_sum=self.vector_sum, mode=self.mode,
+                         put_mode=self._put_mode, put_relearn=self._put_relearn)
+        from p4p.server import Server
+
+        self.pvs = pvs
+        kws = {"isolate": True} if self.isolate else (
+            {} if self.server_conf is None else {"conf": self.server_conf, "useenv": False})
+        self.server = Server(providers=[pvs.pvs], **kws)
+        self.conf = self.server.conf()
+
+    # -- puts to socc's PVs -------------------------------------------------------------------
+    def _who(self, op):
+        return f"{op.account()}@{op.peer()}"
+
+    def _put_mode(self, pv, op):
+        value = op.value()
+        raw = value.raw if hasattr(value, "raw") else value
+        index = raw["value.index"] if "value.index" in raw else None
+        name = MODES[index] if isinstance(index, int) and 0 <= index < len(MODES) else str(value)
+        if name not in MODES:
+            op.done(error=f"unknown mode {name!r}; allowed: {list(MODES)}")
+            return
+        if not self.access.allows(op.account(), op.peer(), f"{self.prefix}SOCC:MODE"):
+            self.audit.record(self._who(op), "mode refused", to=name, why="access security (ACF) denies this writer")
+            op.done(error=f"access denied: {op.account()} at {op.peer()} may not change the mode")
+            return
+        if name != "monitor":
+            missing = [c for c in self.config.cavities if c not in self.config.limits]
+            if missing:
+                op.done(error=f"mode {name!r} needs [limits] for every cavity; missing: {missing}")
+                return
+        self.audit.record(self._who(op), "mode", to=name, why=f"put to {self.prefix}SOCC:MODE")
+        self.commands.put(("mode", name))
+        self.pvs.post_mode(name)
+        op.done()
+
+    def _put_relearn(self, pv, op):
+        if not self.access.allows(op.account(), op.peer(), f"{self.prefix}SOCC:RELEARN"):
+            op.done(error=f"access denied: {op.account()} at {op.peer()} may not ask for a re-learn")
+            return
+        self.audit.record(self._who(op), "relearn", why=f"put to {self.prefix}SOCC:RELEARN")
+        self.commands.put(("relearn", None))
+        op.done()
+
+    # -- subscriptions --------------------------------------------------------------------------
+    def _subscribe(self):
+        channels = self.config.channels
+        for c, cavity in enumerate(self.config.cavities):
+            for (name, part), pv in channels.waveform_pvs(self.prefix, cavity).items():
+                self._subscriptions.append(self.context.monitor(
+                    pv, self._on_part(name, part, c), notify_disconnect=True))
+            if not self.vector_sum:
+                self._subscriptions.append(self.context.monitor(
+                    channels.pv("setpoint", self.prefix, cavity), self._on_readback(c), notify_disconnect=True))
+        if self.has_beam:
+            self._subscriptions.append(self.context.monitor(
+                channels.pv("beam_current", self.prefix), self._on_part("beam_current", 0, STATION),
+                notify_disconnect=True))
+
+    def _on_part(self, name, part, cavity):
+        def callback(value):
+            now = time.monotonic()
+            raw = getattr(value, "raw", None)
+            if raw is None:  # Disconnected, RemoteError: the assembly's timeout handles it
+                return
+            if raw["alarm.severity"] >= 3:  # INVALID: the value carries no data (e.g. an IOC's placeholder)
+                return
+            seconds = raw["timeStamp.secondsPastEpoch"] + raw["timeStamp.nanoseconds"] * 1e-9
+            self.parts.put((name, part, cavity, raw["timeStamp.userTag"], seconds, np.asarray(value), now))
+        return callback
+
+    def _on_readback(self, cavity):
+        def callback(value):
+            if getattr(value, "raw", None) is not None:
+                self.commands.put(("readback", (cavity, float(value))))
+        return callback
+
+    # -- threads ----------------------------------------------------------------------------
+    def _writer(self):
+        while True:
+            item = self.writes.get()
+            if item is None:
+                return
+            cavity, pv, value, reason, pulse_id = item
+            try:
+                self.context.put(pv, value, timeout=2.0)
+                self.audit.record("socc", "setpoint", cavity=self.config.cavities[cavity], pv=pv, to=value,
+                                  pulse_id=pulse_id, why=reason)
+            except Exception as error:
+                self.commands.put(("refused", cavity))
+                self.audit.record("socc", "setpoint refused", cavity=self.config.cavities[cavity], pv=pv, to=value,
+                                  pulse_id=pulse_id, why=reason, error=str(error))
+                _log.warning("the station refused %s = %.4f: %s", pv, value, error)
+
+    def _recorder(self):
+        from .recorder import RotatingRecorder
+
+        recorder = RotatingRecorder(self.archive, station=self.config.name or self.prefix.strip(":").replace(":", "-"),
+                                    rotate_mb=self.config.rotate_mb, rotate_minutes=self.config.rotate_minutes)
+        try:
+            while True:
+                item = self.records.get()
+                if item is None:
+                    return
+                recorder.append(*item)
+        finally:
+            recorder.close()
+            self.archive_files = list(recorder.closed_files)
+
+    def _command(self, kind, payload):
+        if kind == "mode":
+            self.engine.set_mode(payload)
+            self.mode = payload
+        elif kind == "relearn":
+            self.engine.relearn()
+        elif kind == "readback":
+            self.engine.set_readback(*payload)
+        elif kind == "refused":
+            self.engine.refused(payload)
+
+    def _handle(self, pulse):
+        result = self.engine.on_pulse(pulse, time.monotonic())
+        if not result.decided:
+            self.missed += 1
+        self.pvs.post_pulse(result, self.missed)
+        latency = (time.monotonic() - pulse.last_arrival) * 1e3
+        self.pvs.post_latency(latency, result.pulse_id, result.timestamp)
+        self.latencies.append(latency)
+        if len(self.latencies) > 10_000:
+            del self.latencies[:5_000]
+        for c, value in result.writes.items():
+            pv = self.config.channels.pv("setpoint", self.prefix, self.config.cavities[c])
+            self.writes.put((c, pv, value, result.reasons.get(c, ""), result.pulse_id))
+        if self.archive is not None and result.batch is not None:
+            try:
+                self.records.put_nowait((result.batch, {"alarm": result.alarm.astype(np.int8)[None],
+                                                        "score": np.asarray(result.score, float)[None],
+                                                        "status": np.asarray(result.status, dtype=object)[None]}))
+            except queue.Full:
+                self.recorder_dropped += 1
+
+    def _engine_loop(self):
+        state = None
+        beat = time.monotonic()
+        saved = time.monotonic()
+        assembler = self.assembler
+        while not self.stopping.is_set():
+            try:
+                item = self.parts.get(timeout=0.005)
+            except queue.Empty:
+                item = None
+            ready = []
+            while item is not None:
+                name, part, cavity, tag, seconds, value, arrival = item
+                ready += assembler.add(name, part, cavity, tag, seconds, value, arrival)
+                try:
+                    item = self.parts.get_nowait()
+                except queue.Empty:
+                    item = None
+            while True:
+                try:
+                    self._command(*self.commands.get_nowait())
+                except queue.Empty:
+                    break
+            now = time.monotonic()
+            ready += assembler.poll(now)
+            for pulse in ready:
+                try:
+                    self._handle(pulse)
+                except Exception:  # one bad pulse must not end the service: logged and counted
+                    self.errors += 1
+                    self.missed += 1
+                    _log.exception("pulse %s could not be decided", pulse.pulse_id)
+            if self.engine.on_tick(now) != state:
+                state = self.engine.state
+                self.pvs.post_state(state)
+            if now - beat >= self.config.heartbeat_s:
+                beat = now
+                self.heartbeat += 1
+                self.pvs.post_heartbeat(self.heartbeat)
+            if now - saved >= 60.0:
+                saved = now
+                self.save_state()
+
+    # -- run --------------------------------------------------------------------------------
+    def run(self):
+        """Serve until :meth:`stop` (or a signal the caller turns into it)."""
+        from p4p.client.thread import Context
+
+        kws = {} if self.client_conf is None else {"conf": self.client_conf, "useenv": False}
+        self.context = Context("pva", **kws)
+        try:
+            found = self._discover()
+            if found is None:
+                return
+            rate, f0 = found
+            self._make_pvs()
+            self.pvs.post_state("starting")
+            state = self._load_state(rate)
+            detector = None if state is None else state["detector"]
+            self.engine = StationEngine(self.config, rate, f0, mode=self.mode, detector=detector)
+            if state is not None and self.mode != "monitor":
+                for law, proven in zip(self.engine.laws, state.get("proven", [])):
+                    if law is not None and proven is not None:
+                        law.proven = proven
+            self._warm_up(rate)
+            parts = [(name, part) for name in self.config.channels.waveforms for part in (0, 1)]
+            self.assembler = PulseAssembler(len(self.config.cavities), parts,
+                                            ("beam_current",) if self.has_beam else (),
+                                            timeout_s=self.config.assembly_timeout_s)
+            self._threads = [threading.Thread(target=self._writer, name="socc-writer", daemon=True)]
+            if self.archive is not None:
+                self._threads.append(threading.Thread(target=self._recorder, name="socc-recorder", daemon=True))
+            for thread in self._threads:
+                thread.start()
+            self._subscribe()
+            self.pvs.post_state(self.engine.state)
+            self.ready.set()
+            self._engine_loop()
+        finally:
+            self._shutdown()
+
+    def stop(self):
+        self.stopping.set()
+
+    def _shutdown(self):
+        for subscription in self._subscriptions:
+            subscription.close()
+        self._subscriptions = []
+        self.writes.put(None)
+        self.records.put(None)
+        for thread in self._threads:
+            thread.join(timeout=10)
+        if self.engine is not None:
+            try:
+                self.save_state()
+            except OSError as error:
+                _log.warning("could not save the state to %s: %s", self.state_file, error)
+            self.engine.state = "stopped"
+            if hasattr(self, "pvs"):
+                self.pvs.post_state("stopped")
+        if hasattr(self, "server"):
+            self.server.stop()
+        self.context.close()
+        self.audit.close()
