@@ -13,7 +13,10 @@ waveform) and ``phase_units`` (``deg`` or ``rad``)::
     reflected = ["ACCL:{C}:REV:AWF", "ACCL:{C}:REV:PWF"]   # [] when the station has none
     setpoint = "ACCL:{C}:ADES"
     phase_units = "deg"
-    amplitude_scale = 0.963                                 # MV per unit / 1.038 m
+    amplitude_scale = 0.963                                 # MV/m per unit (MV / 1.038 m)
+    setpoint_scale = 0.963                                  # the same for a set point in MV
+
+Set points are read as ``value * setpoint_scale`` MV/m and written as ``MV/m / setpoint_scale``.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ class ChannelMap:
     rf_frequency: str = "{P}RF_FREQ"
     phase_units: str = "deg"
     amplitude_scale: float = 1.0
+    setpoint_scale: float = 1.0
 
     def __post_init__(self):
         from .config import ConfigError
@@ -50,8 +54,10 @@ class ChannelMap:
             raise ConfigError(f"channels.form must be 'iq' or 'amplitude-phase', got {self.form!r}")
         if self.phase_units not in ("deg", "rad"):
             raise ConfigError(f"channels.phase_units must be 'deg' or 'rad', got {self.phase_units!r}")
-        if isinstance(self.amplitude_scale, bool) or not (np.isfinite(self.amplitude_scale) and self.amplitude_scale > 0):
-            raise ConfigError(f"channels.amplitude_scale must be a number > 0, got {self.amplitude_scale!r}")
+        for name in ("amplitude_scale", "setpoint_scale"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"channels.{name} must be a number > 0, got {value!r}")
         for name in WAVEFORMS:
             pair = tuple(getattr(self, name))
             if not (len(pair) == 2 or (name == "reflected" and len(pair) == 0)) or not all(
@@ -104,6 +110,14 @@ class ChannelMap:
         if self.amplitude_scale != 1.0:
             value *= self.amplitude_scale
         return value
+
+    def setpoint_in(self, value) -> float:
+        """A set point read from the station, in MV/m."""
+        return float(value) * self.setpoint_scale
+
+    def setpoint_out(self, value) -> float:
+        """A set point in MV/m, in the station's units."""
+        return float(value) / self.setpoint_scale
 
     def split(self, waveform) -> tuple:
         """The two parts to publish for a complex MV/m waveform (the inverse of :meth:`combine`)."""

@@ -249,8 +249,8 @@ class StationService:
 
     def _on_readback(self, cavity):
         def callback(value):
-            if getattr(value, "raw", None) is not None:
-                self.commands.put(("readback", (cavity, float(value))))
+            if getattr(value, "raw", None) is not None and value.raw["alarm.severity"] < 3:
+                self.commands.put(("readback", (cavity, self.config.channels.setpoint_in(value))))
         return callback
 
     # -- threads ----------------------------------------------------------------------------
@@ -261,7 +261,7 @@ class StationService:
                 return
             cavity, pv, value, reason, pulse_id = item
             try:
-                self.context.put(pv, value, timeout=2.0)
+                self.context.put(pv, self.config.channels.setpoint_out(value), timeout=2.0)
                 self.audit.record("socc", "setpoint", cavity=self.config.cavities[cavity], pv=pv, to=value,
                                   pulse_id=pulse_id, why=reason)
             except Exception as error:
