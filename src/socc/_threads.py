@@ -23,7 +23,7 @@ def runs(batch: int) -> int:
     return max(1, min(int(batch), get_num_threads()))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_bounds(run, n_runs, batch):
     """``[lo, hi)`` of run ``run`` of ``n_runs`` over ``batch`` items."""
     return run * batch // n_runs, (run + 1) * batch // n_runs

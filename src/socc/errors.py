@@ -15,6 +15,7 @@ __all__ = [
     "NotFittedError",
     "IdentificationError",
     "PhysicsWarning",
+    "UnrecordedBeamWarning",
 ]
 
 
@@ -44,3 +45,7 @@ class IdentificationError(SoccError, ValueError):
 
 class PhysicsWarning(UserWarning):
     """A result that is computed but physically doubtful (e.g. a parameter out of range)."""
+
+
+class UnrecordedBeamWarning(PhysicsWarning):
+    """Pulses that look beam-loaded on most cavities at once, with no beam current given."""

@@ -68,6 +68,9 @@ class PulseBatch:
         RF frequency, Hz (1.3e9 for TESLA cavities).
     station : str, optional
         RF station name.
+    beam_current : array_like of float, shape (n_pulses, n_samples), optional
+        Beam current through the station, mA, on the waveforms' time base (one beam through
+        all cavities, on crest); None means no beam.
 
     Examples
     --------
@@ -88,6 +91,7 @@ class PulseBatch:
     cavities: tuple[str, ...] | None = None
     f0_hz: float = 1.3e9
     station: str | None = None
+    beam_current: np.ndarray | None = None
     _validated: bool = field(default=False, repr=False)
 
     def __post_init__(self):
@@ -131,6 +135,19 @@ class PulseBatch:
                     f"setpoint has shape {setpoint.shape}, expected ({n_pulses},) "
                     f"or ({n_pulses}, {n_cavities})"
                 )
+        beam = None
+        if self.beam_current is not None:
+            beam = np.asarray(self.beam_current)
+            if beam.ndim == 1 and n_pulses == 1:
+                beam = beam[None]
+            if beam.shape != (n_pulses, probe.shape[2]):
+                raise PulseShapeError(f"beam_current has shape {beam.shape}, expected ({n_pulses}, {probe.shape[2]}) "
+                                      "(one current waveform per pulse)")
+            if beam.dtype.kind not in "biuf":
+                raise PulseValueError(f"beam_current must hold numbers (mA), got dtype {beam.dtype}")
+            beam = np.ascontiguousarray(beam, dtype=np.float64)
+            if not np.all(np.isfinite(beam)) or np.any(beam < 0):
+                raise PulseValueError("beam_current must be finite and >= 0 mA")
         if self.cavities is None:
             cavities = tuple(f"C{i + 1}" for i in range(n_cavities))
         else:
@@ -146,7 +163,7 @@ class PulseBatch:
         for name, value in (
             ("probe", probe), ("forward", forward), ("reflected", reflected),
             ("pulse_id", pulse_id), ("timestamp", timestamp), ("setpoint", setpoint),
-            ("cavities", cavities), ("sample_rate_hz", rate), ("f0_hz", f0),
+            ("cavities", cavities), ("sample_rate_hz", rate), ("f0_hz", f0), ("beam_current", beam),
         ):
             object.__setattr__(self, name, value)
         object.__setattr__(self, "_validated", True)
@@ -206,7 +223,21 @@ class PulseBatch:
             cavities=np.asarray(self.cavities, dtype=object)[cavities].tolist(),
             f0_hz=self.f0_hz,
             station=self.station,
+            beam_current=None if self.beam_current is None else self.beam_current[pulses],
         )
+
+    @property
+    def has_beam(self) -> bool:
+        """Whether any pulse of the batch carries beam current."""
+        return self.beam_current is not None and bool(np.any(self.beam_current > 0))
+
+    def replace(self, **changes) -> "PulseBatch":
+        """A new batch with some fields changed (validated again)."""
+        fields = {name: getattr(self, name) for name in (
+            "forward", "probe", "sample_rate_hz", "reflected", "pulse_id", "timestamp", "setpoint", "cavities",
+            "f0_hz", "station", "beam_current")}
+        fields.update(changes)
+        return PulseBatch(**fields)
 
     def __len__(self) -> int:
         return self.n_pulses
@@ -252,6 +283,10 @@ def concatenate(batches) -> PulseBatch:
             raise PulseValueError("batches to concatenate must share cavities and sample_rate_hz")
     has_reflected = all(b.reflected is not None for b in batches)
     has_setpoint = all(b.setpoint is not None for b in batches)
+    beam = None
+    if any(b.beam_current is not None for b in batches):  # a batch without beam has zero current
+        beam = np.concatenate([b.beam_current if b.beam_current is not None else np.zeros((b.n_pulses, b.n_samples))
+                               for b in batches])
     setpoint = None
     if has_setpoint:
         setpoint = np.concatenate([b.setpoint_per_cavity() for b in batches])
@@ -266,4 +301,5 @@ def concatenate(batches) -> PulseBatch:
         cavities=first.cavities,
         f0_hz=first.f0_hz,
         station=first.station,
+        beam_current=beam,
     )

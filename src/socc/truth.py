@@ -26,6 +26,11 @@ class Truth:
         Field above which each cavity starts to quench, MV/m.
     fault : str, optional
         Name of the non-quench fault where label is 5, else "".
+    external_q : float, optional
+        Each cavity's external Q during the pulse (couplers move and drift).
+    beam_ma : float, shape (n_pulses,), optional
+        Bunch-train current of the pulse, mA (0 without beam), whether or not the archive
+        records the beam current.
     """
 
     label: np.ndarray
@@ -34,12 +39,16 @@ class Truth:
     detuning_hz: np.ndarray
     quench_limit: np.ndarray
     fault: np.ndarray | None = None
+    external_q: np.ndarray | None = None
+    beam_ma: np.ndarray | None = None
 
     def select(self, pulses) -> "Truth":
+        pick = lambda x: None if x is None else x[pulses]
         return Truth(
             label=self.label[pulses], q0_min=self.q0_min[pulses],
             half_bandwidth_hz=self.half_bandwidth_hz[pulses], detuning_hz=self.detuning_hz[pulses],
-            quench_limit=self.quench_limit, fault=None if self.fault is None else self.fault[pulses],
+            quench_limit=self.quench_limit, fault=pick(self.fault), external_q=pick(self.external_q),
+            beam_ma=pick(self.beam_ma),
         )
 
     @classmethod
@@ -52,12 +61,18 @@ class Truth:
             detuning_hz=np.stack([r.detuning_hz for r in records]),
             quench_limit=np.asarray(quench_limit, float),
             fault=np.stack([r.fault for r in records]).astype(str),
+            external_q=(np.stack([r.external_q for r in records])
+                        if all(getattr(r, "external_q", None) is not None for r in records) else None),
+            beam_ma=np.array([0.0 if getattr(r, "beam_current", None) is None else float(np.max(r.beam_current))
+                              for r in records]),
         )
 
     @staticmethod
     def concatenate(parts) -> "Truth":
         parts = list(parts)
         has_fault = all(p.fault is not None for p in parts)
+        join = lambda name: (np.concatenate([getattr(p, name) for p in parts])
+                             if all(getattr(p, name) is not None for p in parts) else None)
         return Truth(
             label=np.concatenate([p.label for p in parts]),
             q0_min=np.concatenate([p.q0_min for p in parts]),
@@ -65,4 +80,5 @@ class Truth:
             detuning_hz=np.concatenate([p.detuning_hz for p in parts]),
             quench_limit=parts[0].quench_limit,
             fault=np.concatenate([p.fault for p in parts]) if has_fault else None,
+            external_q=join("external_q"), beam_ma=join("beam_ma"),
         )

@@ -11,6 +11,10 @@ from socc.sysid._dense import _symmetric_eig_2, dominant_subspace, solve_small, 
 from socc.sysid._gram import finite_pulses, first_block_row, hankel_gram, moesp_gram_into
 from socc.sysid._tridiagonal import tridiagonal_eigenvalues
 
+#: the kernels' placeholders of a pulse without beam (current, gain, has_beam)
+NO_BEAM = (np.zeros((1, 1)), np.zeros(1, np.complex128), False)
+NO_BEAM_ROW = (np.zeros(1), 0j, False)   # one waveform's
+
 
 @pytest.mark.parametrize("m, l, n_blocks", [(2, 2, 20), (1, 2, 7), (3, 2, 6), (2, 3, 9)])
 def test_gram_equals_the_explicit_hankel_product(m, l, n_blocks, rng):
@@ -306,7 +310,7 @@ def test_energy_fit_kernel_matches_a_plain_numpy_fit(n_samples, window, stride, 
     for k in range(1, n_samples):
         probe[k] = probe[k - 1] * np.exp(lam) + 2e-3 * forward[k - 1]
     probe += 1e-4 * (rng.normal(size=n_samples) + 1j * rng.normal(size=n_samples))
-    got = _fit_kernel(probe[None], forward[None], 1e-6, window, 0.05, stride, 1)[0]
+    got = _fit_kernel(probe[None], forward[None], 1e-6, window, 0.05, stride, 1, *NO_BEAM)[0]
     sol, dw, used = _energy_fit_reference(probe, forward, 1e-6, window, 0.05, stride)
     assert got[4] == used
     assert_allclose(got[0], sol[0], rtol=1e-9)
@@ -365,8 +369,8 @@ def test_full_and_strided_traces_agree_for_any_window(window, rng):
     blk, grid = trace_scratch(n, window)
     full = [np.full(n, np.nan), np.full(n, np.nan)]
     strided = [np.full(n, np.nan), np.full(n, np.nan)]
-    trace_row(probe, forward, 1e-6, window, 0.05, 2800.0 + 0j, *full, 1, blk, grid)
-    trace_row(probe, forward, 1e-6, window, 0.05, 2800.0 + 0j, *strided, 4, blk, grid)
+    trace_row(probe, forward, 1e-6, window, 0.05, 2800.0 + 0j, *full, 1, blk, grid, *NO_BEAM_ROW)
+    trace_row(probe, forward, 1e-6, window, 0.05, 2800.0 + 0j, *strided, 4, blk, grid, *NO_BEAM_ROW)
     on = np.isfinite(strided[0])
     assert on.sum() > 50 and np.array_equal(on, np.isfinite(full[0]) & ((np.arange(n) - window // 2) % 4 == 0))
     assert_allclose(full[0][on], strided[0][on], rtol=1e-9)

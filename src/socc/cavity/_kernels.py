@@ -16,7 +16,7 @@ from numba import njit
 __all__ = ["cavity_zoh", "mode_response", "station_pulse"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _zoh_step(v, forward, rate, detune, ext, dt):
     """Exact ZOH step. For |a Ts| < 5e-3 (the usual case at 1 MHz) ``exp(a Ts)`` and
     ``(exp(a Ts) - 1)/a`` come from their Taylor series to 6th order, exact to 1e-17; above,
@@ -33,7 +33,7 @@ def _zoh_step(v, forward, rate, detune, ext, dt):
     return p * v + gain * 2.0 * ext * forward
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cavity_zoh(forward, rate, detune, ext, dt, v0):
     """Exact ZOH recursion; arrays (n_batch, n_samples), ext and v0 (n_batch,)."""
     n_batch, n_samples = forward.shape
@@ -46,7 +46,7 @@ def cavity_zoh(forward, rate, detune, ext, dt, v0):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def mode_response(field_squared, phi, gam, initial):
     """Detuning (rad/s) of mechanical modes driven by ``|V|^2``, from state ``initial``.
 
@@ -70,7 +70,7 @@ def mode_response(field_squared, phi, gam, initial):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rapp(x, saturation, smoothness):
     magnitude = abs(x)
     if magnitude == 0.0 or saturation <= 0.0:
@@ -79,16 +79,19 @@ def _rapp(x, saturation, smoothness):
     return x / (1.0 + r ** (2.0 * smoothness)) ** (0.5 / smoothness)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def station_pulse(
     dt, feedforward, setpoint, feedback_gate, rf_gate, kp, ki, delay, saturation, smoothness,
     distribution, vs_weight, w0, ext, inv_q0_nominal, detune_offset,
     mode_phi, mode_gam, mode_state,
     quench_limit, growth, seed, inv_normal_q, latch, sustain, collapse_time, heating,
     cooling_time, max_wall_heat, wall_heat,
-    noise, table, noise_scale, probe_glitch, forward_calibration, stats_start, stats_stop,
+    noise, table, noise_scale, probe_glitch, forward_calibration, stats_start, stats_stop, beam_drive,
 ):
     """One RF pulse of a station with vector-sum PI control, LFD and quench physics.
+
+    ``beam_drive`` (n_samples, complex, (MV/m)/s) is the beam's term ``k_b I_b(t) exp(j phi_b)``
+    of the cavity equation, taken from every cavity's field (one beam through all).
 
     Arrays are (n_cav, n_samples): ``detune_offset``, ``probe_glitch`` and the outputs.
     ``noise`` (3, n_samples, n_cav, 2) holds uint16 indices into ``table`` (quantiles of the
@@ -160,7 +163,9 @@ def station_pulse(
             if k >= stats_start and q0 < q0_min[c]:
                 q0_min[c] = q0
             amplitude = abs(field[c])
-            field[c] = _zoh_step(field[c], incident, rate, detune, ext[c], dt)
+            # the beam as a current source: dV/dt gains -beam_drive, i.e. the drive 2 ext F
+            # seen by the field is that of incident - beam_drive / (2 ext)
+            field[c] = _zoh_step(field[c], incident - beam_drive[k] / (2.0 * ext[c]), rate, detune, ext[c], dt)
             # quench zone and wall heat
             local_limit = quench_limit[c] * (math.sqrt(1.0 - wall_heat[c]) if wall_heat[c] > 0.0 else 1.0)
             e = amplitude / local_limit

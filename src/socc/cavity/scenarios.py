@@ -14,7 +14,19 @@ quench-ramp    after 60 nominal pulses (a detector's reference), half of the cav
                back off by themselves after heating (incipient episodes)
 faults         nominal operation with non-quench faults on about 8 % of the pulses
 mixed          quench ramps, faults, set-point changes of +/-20 %, tuner offsets to +/-50 Hz
+beam           set points at 60-95 % of the limits; after 60 pulses without beam, beam
+               switched on and off and its current changed (0.5-5 mA) at random pulses,
+               95 % beam-loading compensation
+day            a day of operation compressed into the run (``day_pulses``, default
+               20,000): set-point changes, beam on/off and charge changes, coupler drift of
+               1 %/h (the day's 24 h), a logged Qext move of 5 % on one cavity, microphonic
+               bursts, two cavities ramped into a quench
 =============  ===========================================================================
+
+Besides set points, faults and RF, a scenario gives each pulse's beam current
+(:meth:`Scenario.beam`) and the coupler moves an operator makes (:meth:`Scenario.moves`); the
+moves it logs are collected in :attr:`Scenario.events` as ``(pulse_index, cavity, kind)``.
+:func:`run_pulse` applies all of them to a station: :func:`simulate` and ``socc ioc`` share it.
 """
 
 from __future__ import annotations
@@ -24,16 +36,18 @@ import numpy as np
 from ..errors import PulseValueError
 from ..pulses import PulseBatch
 from ..truth import Truth
+from .couplers import CouplerParameters
 from .faults import random_fault
 from .station import PulseRecord, Station, StationConfig
 
-__all__ = ["Scenario", "SCENARIOS", "make_scenario", "Truth", "simulate", "records_to_batch"]
+__all__ = ["Scenario", "SCENARIOS", "make_scenario", "Truth", "simulate", "run_pulse", "records_to_batch"]
 
 
 class Scenario:
     """Base scenario: constant set points at ``fraction`` of each cavity's limit."""
 
     name = "nominal"
+    has_beam = False
 
     def __init__(self, config: StationConfig, rng: np.random.Generator, *, fraction=(0.8, 0.9),
                  fault_rate: float = 0.0, setpoint_changes: bool = False):
@@ -44,6 +58,7 @@ class Scenario:
         self.setpoint = self.base.copy()
         self.fault_rate = float(fault_rate)
         self.setpoint_changes = setpoint_changes
+        self.events: list[tuple[int, int, str]] = []   # (pulse_index, cavity, kind), logged moves
 
     def plan(self, index: int):
         """Set points (n_cavities,), faults and RF-on flag for pulse ``index``."""
@@ -56,6 +71,26 @@ class Scenario:
             timing = self.config.timing
             faults.append(random_fault(self.rng, self.config.n_cavities, timing.fill_time, timing.flattop_time))
         return self.setpoint.copy(), faults, True
+
+    def beam(self, index: int) -> float:
+        """Bunch-train current of pulse ``index``, mA (default: no beam)."""
+        return 0.0
+
+    def moves(self, index: int, station: Station) -> list:
+        """Coupler moves an operator makes before pulse ``index``: ``(cavity, external_q)``."""
+        return []
+
+    def time_scale(self) -> float:
+        """Seconds of machine time per second of pulses (1; a compressed day runs faster)."""
+        return 1.0
+
+    def microphonics(self, index: int):
+        """Extra microphonics of each cavity for pulse ``index``, Hz rms (default none)."""
+        return None
+
+    def detuning(self, index: int):
+        """A slow detuning offset of each cavity for pulse ``index``, Hz (default none)."""
+        return None
 
     def observe(self, record: PulseRecord) -> None:
         """Learn from the pulse just simulated (default: nothing)."""
@@ -117,10 +152,105 @@ class Mixed(QuenchRamp):
         super().__init__(config, rng, **kwargs)
 
 
-SCENARIOS = {cls.name: cls for cls in (Scenario, QuenchRamp, Faults, Mixed)}
+class Beam(Scenario):
+    """Beam switched on and off, its current changed, at random pulses (after ``hold_pulses``)."""
+
+    name = "beam"
+    has_beam = True
+
+    def __init__(self, config, rng, *, hold_pulses=60, change_probability=0.02, current=(0.5, 5.0), **kwargs):
+        kwargs.setdefault("fraction", (0.6, 0.95))
+        super().__init__(config, rng, **kwargs)
+        self.hold_pulses = int(hold_pulses)
+        self.change_probability = float(change_probability)
+        self.current_range = current
+        self.current = 0.0
+
+    def beam(self, index):
+        if index >= self.hold_pulses and self.rng.random() < self.change_probability:
+            if self.current > 0 and self.rng.random() < 0.5:
+                self.current = 0.0           # beam off
+            else:
+                self.current = float(self.rng.uniform(*self.current_range))  # on, or a new charge
+        return self.current
+
+
+class Day(QuenchRamp):
+    """A day of operation in ``day_pulses`` pulses (see the module table)."""
+
+    name = "day"
+    has_beam = True
+
+    def __init__(self, config, rng, *, day_pulses=20_000, **kwargs):
+        kwargs.setdefault("fraction", (0.75, 0.85))
+        kwargs.setdefault("ramping_fraction", 0.0)
+        super().__init__(config, rng, **kwargs)
+        self.day_pulses = int(day_pulses)
+        if self.day_pulses < 1000:
+            raise PulseValueError(f"day_pulses must be >= 1000, got {day_pulses}")
+        n = config.n_cavities
+        picks = rng.choice(n, min(n, 3), replace=False)
+        self.quenching = picks[:2] if n >= 2 else picks[:1]
+        self.moved = int(picks[-1])
+        self.ramping[:] = False
+        self.current = 0.0
+        self.burst = np.zeros(n)
+        self.phase_sign = rng.choice([-1.0, 1.0], n)
+        at = lambda fraction: int(fraction * self.day_pulses)
+        self.schedule = {at(0.08): ("setpoint", 0.92), at(0.15): ("beam", 2.0), at(0.25): ("beam", 4.5),
+                         at(0.32): ("qext", 1.05), at(0.40): ("beam", 0.0), at(0.42): ("beam", 3.0),
+                         at(0.50): ("quench", self.quenching[0]), at(0.62): ("setpoint", 1.08),
+                         at(0.70): ("beam", 1.0), at(0.80): ("quench", self.quenching[-1]), at(0.90): ("beam", 0.0)}
+
+    def time_scale(self):
+        return 86400.0 * self.config.timing.repetition_rate_hz / self.day_pulses
+
+    def plan(self, index):
+        action = self.schedule.get(index)
+        if action is not None and action[0] == "setpoint":  # the operator moves the station
+            self.setpoint[~self.ramping] = np.minimum(self.setpoint[~self.ramping] * action[1],
+                                                      0.9 * self.config.quench_limit[~self.ramping])
+        if action is not None and action[0] == "quench":
+            self.ramping[action[1]] = True
+            self._restart([action[1]])
+        return super().plan(index)
+
+    def observe(self, record):
+        # a ramped cavity taken out by its quench is set back to 85 % and stays there
+        for c in np.flatnonzero(self.ramping & ~record.in_service):
+            self.ramping[c] = False
+            self.setpoint[c] = 0.85 * self.config.quench_limit[c]
+
+    def beam(self, index):
+        action = self.schedule.get(index)
+        if action is not None and action[0] == "beam":
+            self.current = float(action[1])
+        return self.current
+
+    def moves(self, index, station):
+        action = self.schedule.get(index)
+        if action is None or action[0] != "qext":
+            return []
+        self.events.append((index, self.moved, "qext-move"))
+        return [(self.moved, float(station.couplers.target[self.moved] * action[1]))]
+
+    def microphonics(self, index):
+        """Extra microphonics (Hz rms) of each cavity: bursts of a few hundred pulses."""
+        if self.rng.random() < 2e-4:
+            self.burst[self.rng.integers(self.config.n_cavities)] = self.rng.uniform(5.0, 15.0)
+        self.burst *= 0.995
+        return self.burst
+
+    def detuning(self, index):
+        """The day's temperature cycle: each cavity's tuner offset drifts by up to 10 Hz."""
+        return 10.0 * self.phase_sign * np.sin(2 * np.pi * index / self.day_pulses)
+
+
+SCENARIOS = {cls.name: cls for cls in (Scenario, QuenchRamp, Faults, Mixed, Beam, Day)}
 
 #: Station settings that go with a scenario (tuner offsets are wider in "mixed").
-_STATION_SETTINGS = {"mixed": {"tuner_offset_hz": 50.0}}
+_STATION_SETTINGS = {"mixed": {"tuner_offset_hz": 50.0},
+                     "day": {"couplers": CouplerParameters(drift_per_hour=0.01, drift_time=24 * 3600.0)}}
 
 
 def make_scenario(name: str, n_cavities: int, rng: np.random.Generator, **station_changes):
@@ -132,8 +262,13 @@ def make_scenario(name: str, n_cavities: int, rng: np.random.Generator, **statio
     return config, SCENARIOS[name](config, rng)
 
 
-def records_to_batch(records, config: StationConfig, first_pulse_id: int = 0) -> PulseBatch:
-    """Stack pulse records into a PulseBatch."""
+def records_to_batch(records, config: StationConfig, first_pulse_id: int = 0, beam: bool | None = None) -> PulseBatch:
+    """Stack pulse records into a PulseBatch (with the beam current when a record has beam,
+    or when ``beam`` says so: a station with beam records zero current on its beam-off pulses)."""
+    if beam is None:
+        beam = any(r.beam_current is not None for r in records)
+    n = config.timing.n_samples
+    current = np.stack([r.beam_current if r.beam_current is not None else np.zeros(n) for r in records]) if beam else None
     return PulseBatch(
         forward=np.stack([r.forward for r in records]),
         probe=np.stack([r.probe for r in records]),
@@ -144,20 +279,35 @@ def records_to_batch(records, config: StationConfig, first_pulse_id: int = 0) ->
         setpoint=np.stack([r.setpoint for r in records]),
         cavities=config.names,
         f0_hz=config.cavity.f0_hz,
+        beam_current=current,
     )
 
 
+def run_pulse(scenario: Scenario, station: Station, index: int, setpoint=None) -> PulseRecord:
+    """Pulse ``index`` of ``scenario`` on ``station``: its coupler moves, set points, faults, RF
+    and beam; the scenario then sees the result. ``setpoint``, a function of the planned set
+    points, gives the ones used instead (a live station's operator writes)."""
+    for cavity, external_q in scenario.moves(index, station):
+        station.couplers.move(cavity, external_q)
+    planned, faults, rf_on = scenario.plan(index)
+    record = station.step(planned if setpoint is None else setpoint(planned), faults, rf_on,
+                          beam=scenario.beam(index), time_scale=scenario.time_scale(),
+                          microphonics_hz=scenario.microphonics(index), detuning_hz=scenario.detuning(index))
+    scenario.observe(record)
+    return record
+
+
 def simulate(scenario: Scenario, station: Station, n_pulses: int, *, chunk: int = 32, first_pulse_id: int = 0):
-    """Run ``n_pulses`` pulses; yields ``(PulseBatch, Truth)`` chunks of up to ``chunk`` pulses."""
+    """Run ``n_pulses`` pulses; yields ``(PulseBatch, Truth)`` chunks of up to ``chunk`` pulses.
+    The events the scenario logs are in ``scenario.events`` (pulse indices from 0)."""
     if n_pulses < 0:
         raise PulseValueError(f"n_pulses must be >= 0, got {n_pulses}")
     records = []
+    beam = scenario.has_beam
     for index in range(n_pulses):
-        setpoint, faults, rf_on = scenario.plan(index)
-        record = station.step(setpoint, faults, rf_on)
-        scenario.observe(record)
+        record = run_pulse(scenario, station, index)
         records.append(record)
         if len(records) == chunk or index == n_pulses - 1:
-            yield (records_to_batch(records, station.config, first_pulse_id),
+            yield (records_to_batch(records, station.config, first_pulse_id, beam=beam or None),
                    Truth.from_records(records, station.config.quench_limit))
             records = []

@@ -14,6 +14,7 @@ import numpy as np
 
 from ..errors import PulseValueError
 from ._kernels import mode_response, station_pulse
+from .couplers import CouplerParameters, Couplers
 from .faults import Fault
 from .noise import TABLE, noise_indices
 from .mechanics import free_evolution, mode_matrices
@@ -68,6 +69,11 @@ class StationConfig:
     interlock_pulses: int = 30
     takeout_detuning_hz: float = 50e3
     names: tuple[str, ...] = ()
+    couplers: CouplerParameters = CouplerParameters()
+    beam_start: float = 30e-6
+    beam_length: float = 600e-6
+    beam_phase_deg: float = 0.0
+    beam_compensation: float = 0.95
 
     def __post_init__(self):
         n = np.asarray(self.quench_limit).size
@@ -91,6 +97,11 @@ class StationConfig:
                 raise PulseValueError(f"StationConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.klystron_headroom <= 1:
             raise PulseValueError(f"klystron_headroom must be > 1, got {self.klystron_headroom}")
+        if self.beam_start < 0 or self.beam_length < 0 or not 0 <= self.beam_compensation <= 1.5:
+            raise PulseValueError(f"beam_start ({self.beam_start}) and beam_length ({self.beam_length}) must be >= 0 "
+                                  f"and beam_compensation ({self.beam_compensation}) in [0, 1.5]")
+        if not np.isfinite(self.beam_phase_deg):
+            raise PulseValueError(f"beam_phase_deg must be finite, got {self.beam_phase_deg!r}")
         names = tuple(self.names) or tuple(f"C{i % 8 + 1}.M{i // 8 + 1}" for i in range(n))
         if len(names) != n or len(set(names)) != n:
             raise PulseValueError(f"StationConfig.names needs {n} unique names, got {names}")
@@ -141,6 +152,8 @@ class PulseRecord:
     in_service: np.ndarray
     pulse_index: int = 0
     timestamp: float = 0.0
+    beam_current: np.ndarray | None = None   # (n_samples,) mA, None without beam
+    external_q: np.ndarray | None = None     # (n_cavities,) during the pulse
 
 
 @dataclass
@@ -184,8 +197,8 @@ class Station:
         timing, cavity, n = config.timing, config.cavity, config.n_cavities
         self._dt = timing.sample_time
         self._w0 = cavity.angular_frequency
-        self._ext = self._w0 / (2.0 * config.external_q)
-        self._rate = self._ext + self._w0 / (2.0 * config.intrinsic_q)
+        self.couplers = Couplers(config.external_q, config.couplers)
+        self._set_coupling()
         modes = cavity.mechanical_modes
         self._phi, self._gam = mode_matrices(modes, self._dt, config.lorentz_scale)
         self._gap_phi = free_evolution(modes, timing.gap)
@@ -193,13 +206,48 @@ class Station:
         design = 1.05 * float(np.max(config.quench_limit))
         fill_factor = 1.0 / (1.0 - np.exp(-float(np.mean(self._rate)) * timing.fill_time))
         self._saturation = config.klystron_headroom * design / 2.0 * fill_factor
-        self._unit_envelope = self._envelope(np.ones(n))  # nominal field shape per unit set point
         self.state = _State(
             mode_state=np.zeros((n, len(modes), 2)),
             wall_heat=np.zeros(n),
             drift=np.zeros(n),
             interlock=np.zeros(n, dtype=np.int64),
         )
+
+    @property
+    def beam_constant(self) -> float:
+        """``k_b = w0 (R/Q) / (2 L)``: the beam's term of the cavity equation per unit current,
+        (MV/m)/s per mA (linac R/Q; 4,076 for TESLA cavities)."""
+        cavity = self.config.cavity
+        return self._w0 * cavity.r_over_q / (2.0 * cavity.active_length) * 1e-9
+
+    def beam_waveform(self, current_ma) -> np.ndarray:
+        """The beam current through the station, mA on the waveform's samples: ``current_ma``
+        (a number) during the bunch train, ``beam_length`` long from ``beam_start`` into the
+        flattop (clipped to it), zero elsewhere; an array is taken as it is."""
+        timing, n = self.config.timing, self.config.timing.n_samples
+        if np.ndim(current_ma):
+            wave = np.asarray(current_ma, float).reshape(-1)
+            if wave.shape != (n,):
+                raise PulseValueError(f"a beam current waveform needs {n} samples, got {wave.shape}")
+        else:
+            wave = np.zeros(n)
+            first = timing.fill_end + int(round(self.config.beam_start * timing.sample_rate_hz))
+            last = min(first + int(round(self.config.beam_length * timing.sample_rate_hz)), timing.flattop_end)
+            wave[first:last] = float(current_ma)
+        if not np.all(np.isfinite(wave)) or np.any(wave < 0):
+            raise PulseValueError("the beam current must be finite and >= 0 mA")
+        return wave
+
+    def _set_coupling(self):
+        """Coupling rates of the couplers' present Qext (they move and drift), and the nominal
+        envelope that goes with them (recomputed only when Qext changed)."""
+        external_q = self.couplers.external_q
+        if getattr(self, "_coupled_q", None) is not None and np.array_equal(external_q, self._coupled_q):
+            return
+        self._coupled_q = external_q.copy()
+        self._ext = self._w0 / (2.0 * external_q)
+        self._rate = self._ext + self._w0 / (2.0 * self.config.intrinsic_q)
+        self._unit_envelope = self._envelope(np.ones(self.config.n_cavities))
 
     # -- tables ---------------------------------------------------------------------------
     def _envelope(self, amplitude):
@@ -224,7 +272,8 @@ class Station:
         return y / (1.0 - r ** (2 * p)) ** (0.5 / p)
 
     # -- one pulse ------------------------------------------------------------------------
-    def step(self, setpoint, faults: list[Fault] | tuple = (), rf_on: bool = True) -> PulseRecord:
+    def step(self, setpoint, faults: list[Fault] | tuple = (), rf_on: bool = True, beam=0.0, *,
+             time_scale: float = 1.0, microphonics_hz=None, detuning_hz=None) -> PulseRecord:
         """Simulate the next pulse.
 
         Parameters
@@ -236,6 +285,17 @@ class Station:
             Faults injected into this pulse.
         rf_on : bool
             False for a pulse without RF (label 4 for every cavity).
+        beam : float or array_like
+            Beam current through the station, mA: a number for a bunch train of that current
+            during the flattop (:meth:`beam_waveform`), or a waveform of ``n_samples``. The
+            feed-forward compensates ``beam_compensation`` of its expected loading, the
+            vector-sum loop the rest.
+        time_scale : float
+            Seconds of machine time per pulse period (1 normally; a compressed day runs the
+            couplers' heating and the slow detuning drift faster).
+        microphonics_hz, detuning_hz : array_like, optional
+            Extra microphonics (rms, Hz) and a slow detuning offset (Hz) per cavity for this
+            pulse (a scenario's bursts and temperature drifts).
         """
         config, timing, state = self.config, self.config.timing, self.state
         n, n_s = config.n_cavities, timing.n_samples
@@ -245,6 +305,11 @@ class Station:
         if not np.all(np.isfinite(setpoint)) or np.any(setpoint < 0):
             raise PulseValueError(f"setpoint must be finite and >= 0 MV/m, got {setpoint}")
         rng = self.rng
+        if not (np.isfinite(time_scale) and time_scale > 0):
+            raise PulseValueError(f"time_scale must be > 0, got {time_scale!r}")
+        self.couplers.advance(time_scale / timing.repetition_rate_hz)
+        self._set_coupling()
+        beam_current = self.beam_waveform(beam)
         in_service = state.interlock == 0
         active = in_service & (setpoint > 0)
         mean_target = float(np.mean(setpoint[active])) if np.any(active) else 0.0
@@ -264,6 +329,12 @@ class Station:
         feedforward = np.zeros(n_s, np.complex128)
         feedforward[fill] = flat_drive * fill_factor
         feedforward[flat] = flat_drive
+        beam_drive = (self.beam_constant * beam_current * np.exp(1j * np.deg2rad(config.beam_phase_deg))
+                      if rf_on else np.zeros(n_s, np.complex128))
+        if rf_on and np.any(beam_current > 0):
+            # beam-loading compensation: the feed-forward adds what restores the vector sum
+            gain = float(np.sum(2.0 * self._ext[active] * np.abs(distribution[active]))) / max(int(active.sum()), 1)
+            feedforward = feedforward + config.beam_compensation * beam_drive / max(gain, 1e-12)
         feedforward = self._predistort(feedforward)
         reference = (mean_target * self._unit_envelope[0]).astype(np.complex128) if rf_on else np.zeros(n_s, np.complex128)
         gate = (fill | flat).astype(float) if rf_on else np.zeros(n_s)
@@ -275,7 +346,11 @@ class Station:
         # cancels the fraction piezo_efficiency of it; the tuner centres the flattop.
         drift_keep = np.exp(-1.0 / (timing.repetition_rate_hz * config.drift_time))
         state.drift = drift_keep * state.drift + np.sqrt(1 - drift_keep**2) * config.drift_hz * rng.standard_normal(n)
-        offset_hz = config.tuner_offset_hz + state.drift + config.microphonics_hz * rng.standard_normal(n)
+        micro = config.microphonics_hz if microphonics_hz is None else np.hypot(config.microphonics_hz,
+                                                                                 np.asarray(microphonics_hz, float))
+        offset_hz = config.tuner_offset_hz + state.drift + micro * rng.standard_normal(n)
+        if detuning_hz is not None:
+            offset_hz = offset_hz + np.asarray(detuning_hz, float)
         expected = mode_response((setpoint[:, None] * self._unit_envelope) ** 2, self._phi, self._gam, state.mode_state)
         flat_mean = expected[:, flat].mean(axis=1) if flat.any() else np.zeros(n)
         eta = config.piezo_efficiency
@@ -323,6 +398,7 @@ class Station:
             quench.latch_area, quench.sustain_fraction, quench.collapse_time, quench.heating,
             quench.cooling_time, quench.max_wall_heat, state.wall_heat,
             noise, TABLE, noise_scale, probe_glitch, calibration, timing.rf_start, timing.flattop_end,
+            np.ascontiguousarray(beam_drive, dtype=np.complex128),
         )
 
         label = label_from_q0(q0_min)
@@ -346,4 +422,6 @@ class Station:
             half_bandwidth_hz=rate_mean / TWO_PI, detuning_hz=detune_mean / TWO_PI,
             fault=fault_names, in_service=in_service,
             pulse_index=index, timestamp=self.start_time + index / timing.repetition_rate_hz,
+            beam_current=beam_current if np.any(beam_current > 0) else None,
+            external_q=self.couplers.external_q.copy(),
         )

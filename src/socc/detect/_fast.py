@@ -19,30 +19,31 @@ from ._rows import decay_loaded_q_row, spike_row, summarize_row
 __all__ = ["fused_features"]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length, qfit_length,
-                   stride, n_runs):
+                   stride, n_runs, beam, beam_gain, has_beam):
     """Arrays (batch, 9): w12, w12_late, w12_decay, dw, detuning_step, loaded_q, glitch, spikes, n_trace.
 
-    ``probe``, ``forward`` complex128 (batch, n). The traces are evaluated on every ``stride``-th
+    ``probe``, ``forward`` complex128 (batch, n); ``beam`` (batch, n) mA and ``beam_gain`` (batch,)
+    the known beam term when ``has_beam`` (placeholders otherwise). The traces are evaluated on every ``stride``-th
     sample (``k = window // 2 + stride i``). Waveforms are shared among numba's threads in
     ``n_runs`` contiguous runs (:mod:`socc._threads`)."""
     batch, n = probe.shape
     out = np.full((batch, 9), np.nan)
     if n_runs == 1:  # no thread launch
         _features_run(0, batch, probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length,
-                      qfit_length, stride, out)
+                      qfit_length, stride, out, beam, beam_gain, has_beam)
         return out
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, batch)
         _features_run(lo, hi, probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length,
-                      qfit_length, stride, out)
+                      qfit_length, stride, out, beam, beam_gain, has_beam)
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _features_run(lo, hi, probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length,
-                  qfit_length, stride, out):
+                  qfit_length, stride, out, beam, beam_gain, has_beam):
     n = probe.shape[1]
     tw = np.empty(n)
     td = np.empty(n)
@@ -56,7 +57,9 @@ def _features_run(lo, hi, probe, forward, gain, start, stop, ok, sample_time, wi
         for k in range(n):
             tw[k] = np.nan
             td[k] = np.nan
-        trace_row(probe[b], forward[b], sample_time, window, 0.05, gain[b], tw, td, stride, blk, grid)
+        i = b if has_beam else 0
+        trace_row(probe[b], forward[b], sample_time, window, 0.05, gain[b], tw, td, stride, blk, grid,
+                  beam[i], beam_gain[i], has_beam)
         count = 0
         for k in range(n):
             v = probe[b, k]

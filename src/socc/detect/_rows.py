@@ -38,7 +38,7 @@ SPIKE_FACTOR = 10.0
 EDGE = 2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def clipped_mean(trace, weight, lo, hi, k_sigma):
     """Robust weighted mean of ``trace[lo:hi]`` (weights ``weight``; non-finite samples and
     zero weights left out); NaN where nothing is left."""
@@ -67,7 +67,7 @@ def clipped_mean(trace, weight, lo, hi, k_sigma):
     return total / norm if norm > 0 else np.nan
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def summarize_row(tw, td, weight, s0, s1, decay_length, out):
     """``out[:5]``: w12, w12 over the last quarter, w12 in the decay, dw, dw step (rad/s)."""
     n = tw.shape[0]
@@ -91,7 +91,7 @@ def summarize_row(tw, td, weight, s0, s1, decay_length, out):
     out[4] = clipped_mean(td, weight, late_lo, s1, K_SIGMA) - clipped_mean(td, weight, q1, q2, K_SIGMA)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def decay_loaded_q_row(probe, s1, sample_time, f0_hz, skip, length, scratch):
     """Loaded Q from the decay after the RF stop ``s1``; NaN with fewer than 10 samples."""
     n = probe.shape[0]
@@ -130,18 +130,18 @@ def decay_loaded_q_row(probe, s1, sample_time, f0_hz, skip, length, scratch):
     return 2 * math.pi * f0_hz / (2 * w12)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _second_difference(probe, k):
     d = probe[k + 1] - 2 * probe[k] + probe[k - 1]
     return math.sqrt(d.real * d.real + d.imag * d.imag)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _judged(k, s0, s1, n):
     return s0 + EDGE <= k < n - 1 and abs(k - s1) > EDGE
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def spike_row(probe, s0, s1, mask, write_mask):
     """Glitch score of one waveform, and whether it has a spike; with ``write_mask`` the spike
     samples into ``mask`` (bool, length n)."""
@@ -170,7 +170,7 @@ def spike_row(probe, s0, s1, mask, write_mask):
 
 # -- batched wrappers for the general path (single-threaded: it sees few pulses) --
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def summaries(tw, td, weight, start, stop, decay_length):
     """:func:`summarize_row` of every row: (batch, 5)."""
     out = np.full((tw.shape[0], 5), np.nan)
@@ -179,7 +179,7 @@ def summaries(tw, td, weight, start, stop, decay_length):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def decay_loaded_q_rows(probe, stop, sample_time, f0_hz, skip, length):
     """:func:`decay_loaded_q_row` of every row: (batch,)."""
     out = np.full(probe.shape[0], np.nan)
@@ -189,7 +189,7 @@ def decay_loaded_q_rows(probe, stop, sample_time, f0_hz, skip, length):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def spike_rows(probe, start, stop, mask):
     """:func:`spike_row` of every row: glitch scores (batch,), spike masks into ``mask``."""
     score = np.empty(probe.shape[0])

@@ -67,6 +67,4 @@ def artificial_quench(batch: PulseBatch, stage: int, *, intrinsic_q=1e10, rng=No
     quenched = cavity_zoh(flat(drive), flat(w12[..., None] + extra), flat(dw[..., None]), half, ts, v0)
     probe = batch.probe + (quenched - nominal).reshape(batch.shape).astype(batch.probe.dtype)
     reflected = None if batch.reflected is None else batch.reflected + (probe - batch.probe)
-    return PulseBatch(batch.forward, probe, reflected=reflected, sample_rate_hz=batch.sample_rate_hz,
-                      pulse_id=batch.pulse_id, timestamp=batch.timestamp, setpoint=batch.setpoint,
-                      cavities=batch.cavities, f0_hz=batch.f0_hz, station=batch.station)
+    return batch.replace(probe=probe, reflected=reflected)

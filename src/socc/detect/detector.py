@@ -12,13 +12,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import warnings
+
 import numpy as np
 from sklearn.base import BaseEstimator
 
-from ..errors import NotFittedError
+from ..errors import NotFittedError, UnrecordedBeamWarning
 from ..pulses import PulseBatch
 from .artificial import artificial_quench
-from .evaluators import make_evaluator
+from .evaluators import explained, make_evaluator, quench_evidence
 from .faults import fault_features, name_faults
 from .features import FEATURE_METHODS, pulse_features
 from .reference import NominalReference
@@ -29,6 +31,11 @@ METHODS = FEATURE_METHODS
 TWO_PI = 2 * np.pi
 
 #: floors of the reference spreads (rad/s unless noted): below them noise is not evidence
+#: faults that change the coupling of the drive, not the cavity: followed fast by update()
+COUPLING_FAULTS = ("qext-change", "forward-calibration")
+#: the reference's follow rate on such pulses (a 20-pulse time constant)
+FAST_FOLLOW = 0.05
+
 MIN_SPREAD = {
     "half_bandwidth": TWO_PI * 0.15, "half_bandwidth_late": TWO_PI * 0.15, "half_bandwidth_decay": TWO_PI * 0.15,
     "eigenvalue_real": TWO_PI * 0.05, "eigenvalue_imag": TWO_PI * 0.05, "inverse_loaded_q": 1e-10,
@@ -108,6 +115,9 @@ class Detector(BaseEstimator):
         sigmas of it (default 3, well below the alarm threshold).
     guard_pulses : int
         Nor within this many pulses after an alarm on the cavity (default 50).
+    cavity : CavityParameters, optional
+        The cavity type (R/Q, active length) that turns a recorded beam current into the beam's
+        term of the energy balance (default TESLA). Only used for batches with ``beam_current``.
 
     Notes
     -----
@@ -121,7 +131,7 @@ class Detector(BaseEstimator):
 
     def __init__(self, method="physics", evaluator=None, *, reference_pulses=50, discriminate=False,
                  calibration="auto", evaluator_options=None, rng=None, memory_pulses=600, accept_sigmas=3.0,
-                 guard_pulses=50):
+                 guard_pulses=50, cavity=None):
         self.method = method
         self.evaluator = evaluator
         self.reference_pulses = reference_pulses
@@ -132,6 +142,7 @@ class Detector(BaseEstimator):
         self.memory_pulses = memory_pulses
         self.accept_sigmas = accept_sigmas
         self.guard_pulses = guard_pulses
+        self.cavity = cavity
 
     def _validate(self):
         if self.method not in METHODS:
@@ -183,7 +194,7 @@ class Detector(BaseEstimator):
         if batch.n_pulses < count:
             raise ValueError(f"fit needs at least {count} pulses for the reference, got {batch.n_pulses}")
         reference_batch = batch.select(slice(0, count))
-        features = _chunked_features(reference_batch, self.method, self.calibration)
+        features = _chunked_features(reference_batch, self.method, self.calibration, cavity=self.cavity)
         valid = features.status == "ok"
         short = np.flatnonzero(valid.sum(axis=0) < 5)
         if short.size and (not partial or short.size == batch.n_cavities):
@@ -199,13 +210,14 @@ class Detector(BaseEstimator):
         quench = None
         if getattr(evaluator, "name", "") == "svm":
             parts = [self._residuals(_chunked_features(artificial_quench(reference_batch, stage, rng=self.rng),
-                                                       self.method, self.calibration))
+                                                       self.method, self.calibration, cavity=self.cavity))
                      for stage in (1, 2, 3)]
             quench = {k: np.concatenate([p[k] for p in parts]) for k in ("r1", "r2")}
             nominal = {k: np.where(valid, v, np.nan) for k, v in nominal.items()}
         self.evaluator_ = evaluator.fit(self.reference_, nominal, quench)
         n_cav = batch.n_cavities
         self.since_alarm_ = np.full(n_cav, np.iinfo(np.int64).max // 2)
+        self.unrecorded_beam_pulses_ = 0  # pulses marked beam-unrecorded since the fit
         self.relearning_ = [None] * n_cav  # per cavity: feature rows collected for a new reference
         for c in short:  # partial: learnt from their next usable pulses
             self.relearning_[c] = []
@@ -235,9 +247,20 @@ class Detector(BaseEstimator):
         rate, length or set of cavities than the reference are refused (ValueError).
         """
         self._check(batch)
+        before = getattr(self, "unrecorded_beam_pulses_", 0)
         if batch.n_pulses > chunk:
-            return _join([self._decide(batch.select(slice(s, s + chunk))) for s in range(0, batch.n_pulses, chunk)])
-        return self._decide(batch)
+            out = _join([self._decide(batch.select(slice(s, s + chunk))) for s in range(0, batch.n_pulses, chunk)])
+        else:
+            out = self._decide(batch)
+        self._warn_unrecorded(before)
+        return out
+
+    def _warn_unrecorded(self, before):
+        pulses = getattr(self, "unrecorded_beam_pulses_", 0) - before
+        if pulses:
+            warnings.warn(f"{pulses} pulse(s) look beam-loaded on most cavities at once, but no beam current is "
+                          "given (archive dataset beam_current, PV {P}BEAM:CURRENT): their cavities are marked "
+                          "invalid (fault beam-unrecorded), not judged", UnrecordedBeamWarning, stacklevel=3)
 
     def score(self, batch: PulseBatch, chunk: int = 32) -> Decisions:
         """Alias of :meth:`decide`, kept for code written before it was renamed (in
@@ -245,13 +268,20 @@ class Detector(BaseEstimator):
         return self.decide(batch, chunk)
 
     # -- streaming ------------------------------------------------------------------------
-    def relearn(self, cavities=None) -> "Detector":
+    def relearn(self, cavities=None, settle_pulses=0) -> "Detector":
         """Re-learn the reference of ``cavities`` (names or indices; all by default) from their
-        next ``reference_pulses`` usable pulses in :meth:`update` (status ``reference``)."""
+        next ``reference_pulses`` usable pulses in :meth:`update` (status ``reference``), after
+        ``settle_pulses`` pulses that are not judged either (a coupler motor still moving)."""
         self._check_fitted()
+        if isinstance(settle_pulses, (bool, np.bool_)) or not isinstance(settle_pulses, (int, np.integer)) \
+                or settle_pulses < 0:
+            raise ValueError(f"settle_pulses must be an integer >= 0, got {settle_pulses!r}")
         indices = range(len(self.cavities_)) if cavities is None else [self._cavity_index(c) for c in cavities]
+        if not hasattr(self, "settling_"):
+            self.settling_ = np.zeros(len(self.cavities_), np.int64)
         for c in indices:
             self.relearning_[c] = []
+            self.settling_[c] = settle_pulses
         return self
 
     def _cavity_index(self, cavity):
@@ -263,18 +293,32 @@ class Detector(BaseEstimator):
             raise ValueError(f"unknown cavity {cavity!r}; the detector knows {list(self.cavities_)}")
         return self.cavities_.index(cavity)
 
-    def update(self, batch: PulseBatch, chunk: int = 32) -> Decisions:
+    def update(self, batch: PulseBatch, chunk: int = 32, events=None, settle_pulses=30) -> Decisions:
         """Decide on ``batch`` pulse after pulse, following slow drifts (see the class notes).
 
         Deciding an archive in chunks and a live station pulse by pulse give the same decisions:
         the reference a pulse is judged against depends only on the pulses before it.
+
+        ``events`` are operator events ``(pulse_id, cavity name, kind)`` (an archive's
+        ``/events``): from the pulse of each, its cavity is re-learnt (:meth:`relearn`, after
+        ``settle_pulses``), as the service does when told of a coupler move.
         """
         self._check(batch)
+        before = getattr(self, "unrecorded_beam_pulses_", 0)
+        by_pulse = {}
+        for pulse_id, cavity, _kind in events or ():
+            if cavity in self.cavities_:
+                by_pulse.setdefault(int(pulse_id), []).append(cavity)
         parts = []
         for start in range(0, batch.n_pulses, chunk):
             part = batch.select(slice(start, start + chunk))
-            features = pulse_features(part, self.method, calibration=self.calibration)
-            parts.extend(self._stream(part, features, p) for p in range(part.n_pulses))
+            features = pulse_features(part, self.method, calibration=self.calibration, cavity=self.cavity)
+            for p in range(part.n_pulses):
+                moved = by_pulse.get(int(part.pulse_id[p]))
+                if moved:
+                    self.relearn(moved, settle_pulses=settle_pulses)
+                parts.append(self._stream(part, features, p))
+        self._warn_unrecorded(before)
         return _join(parts)
 
     def _stream(self, batch, features, p):
@@ -286,8 +330,11 @@ class Detector(BaseEstimator):
         relearn = np.array([rows is not None for rows in self.relearning_])
         if relearn.any():
             status = status.copy()
+            settling = getattr(self, "settling_", np.zeros(relearn.size, np.int64))
             for c in np.flatnonzero(relearn):
-                if ok[c]:
+                if settling[c] > 0:
+                    settling[c] -= 1
+                elif ok[c]:
                     self.relearning_[c].append({name: v[0, c] for name, v in values.items()})
                     if len(self.relearning_[c]) >= self.reference_pulses:
                         self._refit(c)
@@ -295,15 +342,15 @@ class Detector(BaseEstimator):
             alarm = alarm & ~relearn
             decisions = Decisions(**{**decisions.__dict__, "status": status[None], "alarm": alarm[None]})
         self.since_alarm_ = np.where(alarm, 0, self.since_alarm_ + 1)
-        accepted = ok & ~relearn & ~alarm & (decisions.fault[0] == "") & (self.since_alarm_ > self.guard_pulses)
+        fault = decisions.fault[0]
+        coupling = np.isin(fault, COUPLING_FAULTS)
+        accepted = ok & ~relearn & ~alarm & ((fault == "") | coupling) & (self.since_alarm_ > self.guard_pulses)
         if accepted.any():
-            quiet = np.ones_like(accepted)
-            for name, v in one.quench_features().items():
-                z = self.reference_.z(name, v[0])
-                quiet &= np.isfinite(z) & (np.abs(z) < self.accept_sigmas)
-            accepted &= quiet
+            accepted &= explained(one, self.reference_, self.accept_sigmas)[0]
             if accepted.any():
-                self.reference_.follow(values, accepted, 1.0 / self.memory_pulses)
+                # a named coupling change is followed within some 20 pulses, a drift over memory_pulses
+                rate = np.where(coupling, max(FAST_FOLLOW, 1.0 / self.memory_pulses), 1.0 / self.memory_pulses)
+                self.reference_.follow(values, accepted, rate)
                 self.updates_ += accepted
         return decisions
 
@@ -317,12 +364,31 @@ class Detector(BaseEstimator):
         self.reference_.count[c] = len(rows)
         self.relearning_[c] = None
 
+    def _beam_unrecorded(self, features, alarm, status):
+        """The usable cavities of pulses on which at least half of them (and two) alarm at
+        once, their decay nominal: the signature of beam loading that nobody told the detector
+        about (a quench is one cavity's, and its normal-conducting zone shows in the decay).
+        Only for ``physics`` with the threshold rule: the other methods have no decay features."""
+        ok = status == "ok"
+        if features.method != "physics" or getattr(self.evaluator_, "name", "") != "threshold":
+            return np.zeros(alarm.shape, bool)  # other methods have no decay evidence to tell them apart
+        n_ok = ok.sum(axis=1)
+        evidence = quench_evidence(features, self.reference_)
+        threshold = self.evaluator_.threshold_
+        decay_calm = np.ones(alarm.shape, bool)
+        for name in ("half_bandwidth_decay", "inverse_loaded_q"):
+            z = evidence[name][0]
+            decay_calm &= ~(np.isfinite(z) & (z > threshold))
+        count = (alarm & decay_calm).sum(axis=1)
+        coincident = (n_ok >= 3) & (count >= 2) & (2 * count >= n_ok)
+        return coincident[:, None] & ok
+
     def _check_fitted(self):
         if not hasattr(self, "reference_"):
             raise NotFittedError("this Detector is not fitted; call fit(batch) with the reference pulses first")
 
     def _decide(self, batch):
-        return self._judge(batch, pulse_features(batch, self.method, calibration=self.calibration))
+        return self._judge(batch, pulse_features(batch, self.method, calibration=self.calibration, cavity=self.cavity))
 
     def _judge(self, batch, features):
         residuals = self._residuals(features)
@@ -335,16 +401,24 @@ class Detector(BaseEstimator):
         is_reference = np.isin(batch.pulse_id, self.reference_ids_)[:, None] & (status == "ok")
         status[is_reference] = "reference"
         alarm = alarm & (status == "ok")
+        if batch.beam_current is None:
+            unrecorded = self._beam_unrecorded(features, alarm, status)
+            if unrecorded.any():
+                fault = np.where(unrecorded, "beam-unrecorded", fault)
+                status = np.where(unrecorded, "invalid", status)
+                alarm = alarm & ~unrecorded
+                marked = int(unrecorded.any(axis=1).sum())
+                self.unrecorded_beam_pulses_ = getattr(self, "unrecorded_beam_pulses_", 0) + marked
         return Decisions(pulse_id=batch.pulse_id.copy(), cavities=batch.cavities, alarm=alarm, status=status,
                          score=np.where(status == "invalid", 0.0, score), residuals=residuals, fault=fault,
                          eigenvalue=features.eigenvalue, half_bandwidth=features.half_bandwidth,
                          detuning=features.detuning, loaded_q=features.loaded_q)
 
 
-def _chunked_features(batch, method, calibration, chunk=32):
+def _chunked_features(batch, method, calibration, chunk=32, cavity=None):
     from .features import PulseFeatures
 
-    parts = [pulse_features(batch.select(slice(s, s + chunk)), method, calibration=calibration)
+    parts = [pulse_features(batch.select(slice(s, s + chunk)), method, calibration=calibration, cavity=cavity)
              for s in range(0, batch.n_pulses, chunk)]
     if len(parts) == 1:
         return parts[0]

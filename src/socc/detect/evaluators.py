@@ -1,8 +1,8 @@
 """Residual evaluation: from residuals to an anomaly score and an alarm.
 
 * :class:`ThresholdEvaluator` (socc's default): the largest standardised increase of the
-  quench features over the nominal reference; alarm above ``threshold`` sigmas and
-  ``min_shift_hz`` Hz.
+  quench evidence (:func:`quench_evidence`) over the nominal reference; alarm above
+  ``threshold`` sigmas and ``min_shift_hz`` Hz.
 * :class:`PaperRule`: the paper's practical rule (section III.E), implemented as written:
   alarm when ``Re(lambda_1)`` falls more than ``sigmas`` (2) standard deviations below its
   nominal value (``r_1 > 2 sigma``), or when ``Im(lambda_1) != 0``. The second condition
@@ -22,7 +22,7 @@ from sklearn.base import BaseEstimator
 from ..errors import NotFittedError
 
 __all__ = ["ThresholdEvaluator", "PaperRule", "SVMEvaluator", "EVALUATORS", "DEFAULT_EVALUATOR", "applicable",
-           "make_evaluator"]
+           "make_evaluator", "quench_evidence", "explained"]
 
 TWO_PI = 2 * np.pi
 
@@ -39,6 +39,29 @@ def _positive(name, value, *, allow_zero=False):
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
     return number
+
+
+def quench_evidence(features, reference):
+    """``(z, shift)`` per quench feature, name -> (n_pulses, n_cavities): its standardised rise
+    over the reference and its rise as a half bandwidth, rad/s."""
+    evidence = {}
+    for name, value in features.quench_features().items():
+        z = reference.z(name, value)
+        shift = value - reference.median[name]
+        if name == "inverse_loaded_q":  # 1/QL: the shift as a half bandwidth
+            shift = shift * np.pi * features.f0_hz
+        evidence[name] = (z, shift)
+    return evidence
+
+
+def explained(features, reference, accept_sigmas):
+    """Per (pulse, cavity): every quench feature within ``accept_sigmas`` of the reference, the
+    pulses that may move it (:meth:`socc.detect.Detector.update`)."""
+    quiet = None
+    for z, _ in quench_evidence(features, reference).values():
+        ok = np.isfinite(z) & (np.abs(z) < accept_sigmas)
+        quiet = ok if quiet is None else quiet & ok
+    return quiet
 
 
 class ThresholdEvaluator(BaseEstimator):
@@ -70,11 +93,7 @@ class ThresholdEvaluator(BaseEstimator):
         if not hasattr(self, "reference_"):
             raise NotFittedError("ThresholdEvaluator is not fitted; call fit first")
         scores, alarms = [], []
-        for name, values in features.quench_features().items():
-            z = self.reference_.z(name, values)
-            shift = values - self.reference_.median[name]
-            if name == "inverse_loaded_q":  # 1/QL: convert the shift to a half bandwidth
-                shift = shift * np.pi * features.f0_hz
+        for z, shift in quench_evidence(features, self.reference_).values():
             scores.append(z)
             alarms.append((z > self.threshold_) & (shift > TWO_PI * self.min_shift_hz_))
         stacked = np.stack(scores)

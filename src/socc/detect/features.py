@@ -83,15 +83,11 @@ def _as_complex128(batch: PulseBatch) -> PulseBatch:
             batch.reflected is None or batch.reflected.dtype == np.complex128):
         return batch
     wide = lambda x: None if x is None else x.astype(np.complex128)
-    return PulseBatch(wide(batch.forward), wide(batch.probe), reflected=wide(batch.reflected),
-                      sample_rate_hz=batch.sample_rate_hz, pulse_id=batch.pulse_id, timestamp=batch.timestamp,
-                      setpoint=batch.setpoint, cavities=batch.cavities, f0_hz=batch.f0_hz, station=batch.station)
+    return batch.replace(forward=wide(batch.forward), probe=wide(batch.probe), reflected=wide(batch.reflected))
 
 
 def _with_probe(batch: PulseBatch, probe) -> PulseBatch:
-    return PulseBatch(batch.forward, probe, reflected=batch.reflected, sample_rate_hz=batch.sample_rate_hz,
-                      pulse_id=batch.pulse_id, timestamp=batch.timestamp, setpoint=batch.setpoint,
-                      cavities=batch.cavities, f0_hz=batch.f0_hz, station=batch.station)
+    return batch.replace(probe=probe)
 
 
 def repair_glitches(batch: PulseBatch, max_length: int, scan=None):
@@ -126,7 +122,8 @@ def repair_glitches(batch: PulseBatch, max_length: int, scan=None):
     return _with_probe(batch, probe), mask, score
 
 
-def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="auto", fast=True) -> PulseFeatures:
+def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="auto", fast=True,
+                   cavity=None) -> PulseFeatures:
     """Compute the features of every (pulse, cavity) of ``batch`` for ``method``.
 
     ``fast`` uses the compiled single-pass kernel (:mod:`socc.detect._fast`) for the physics and
@@ -134,18 +131,27 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
     other methods; both compute the same quantities through the same row functions
     (:mod:`._rows`; tested against each other). Every method sees the probe with its glitches
     bridged (a one-sample spike or a short clip is a fault of the measurement, not of the
-    cavity), and names them (``glitch``).
+    cavity), and names them (``glitch``). The batch's beam current, if it has one, is a known
+    input of every method (``cavity``, the cavity type's R/Q and length, default TESLA).
     """
     if method not in FEATURE_METHODS:
         raise ValueError(f"unknown detection method {method!r}; expected one of {FEATURE_METHODS}")
     batch = _as_complex128(batch)
     scan = scan_pulses(batch.probe, batch.forward)
     if fast and method in ("physics", "loaded-q"):
-        return _fast_features(batch, method, calibration, scan)
-    return _general_features(batch, method, calibration, scan)
+        return _fast_features(batch, method, calibration, scan, cavity)
+    return _general_features(batch, method, calibration, scan, cavity)
 
 
-def _fast_features(batch, method, calibration, scan):
+def beam_inputs(batch: PulseBatch, cavity=None):
+    """The beam current broadcast to every cavity (mA) and each cavity-pulse's beam gain
+    ``h = k_b u`` (:func:`socc.sysid.physics.beam_gain`), or (None, None) without beam."""
+    from ..sysid.identification import _beam_inputs
+
+    return _beam_inputs(batch, batch.probe, cavity)
+
+
+def _fast_features(batch, method, calibration, scan, cavity=None):
     from ..sysid import physics_fit
     from ..sysid.identification import _prepare_forward
     from ..sysid.pulse_status import pulse_status
@@ -159,13 +165,18 @@ def _fast_features(batch, method, calibration, scan):
     if not ok.all():
         probe = np.where(ok[..., None], probe, 0)
         forward = np.where(ok[..., None], forward, 0)
-    gain = physics_fit(probe, forward, ts)["drive_gain"]
+    current, h = beam_inputs(batch, cavity)
+    gain = physics_fit(probe, forward, ts, beam=current, beam_gain=h)["drive_gain"]
     window = max(4, 2 * int(round(16e-6 / ts)))
     flat = lambda x: np.ascontiguousarray(x.reshape(-1, n))
+    if current is None:
+        beam, beam_h, has_beam = np.zeros((1, 1)), np.zeros(1, np.complex128), False
+    else:
+        beam, beam_h, has_beam = flat(current.astype(float)), np.ascontiguousarray(np.nan_to_num(h).reshape(-1)), True
     out = fused_features(flat(probe), flat(forward), np.ascontiguousarray(gain.reshape(-1)),
                          scan[4].reshape(-1).astype(np.int64), scan[5].reshape(-1).astype(np.int64),
                          ok.reshape(-1), ts, window, batch.f0_hz, int(round(150e-6 / ts)), int(round(300e-6 / ts)),
-                         TRACE_STRIDE, runs(int(np.prod(shape))))
+                         TRACE_STRIDE, runs(int(np.prod(shape))), beam, beam_h, has_beam)
     out = out.reshape(shape + (9,))
     w12, w12_late, w12_decay, dw, step, ql, glitch, spikes = (out[..., i] for i in range(8))
     # identify() marks a usable pulse without any valid trace sample invalid
@@ -179,7 +190,7 @@ def _fast_features(batch, method, calibration, scan):
     if spiky.any():
         pulses = np.flatnonzero(spiky.any(axis=1))
         general = _general_features(batch.select(pulses), method, calibration,
-                                    tuple(x[pulses] for x in scan))
+                                    tuple(x[pulses] for x in scan), cavity)
         rows, cols = np.nonzero(spiky[pulses])
         for name in features:
             value = np.array(features[name], copy=True)
@@ -188,7 +199,7 @@ def _fast_features(batch, method, calibration, scan):
     return PulseFeatures(method=method, f0_hz=batch.f0_hz, **features)
 
 
-def _general_features(batch, method, calibration, scan) -> PulseFeatures:
+def _general_features(batch, method, calibration, scan, cavity=None) -> PulseFeatures:
     shape = batch.shape[:2]
     start, stop = scan[4], scan[5]
     ts = batch.sample_time
@@ -196,7 +207,7 @@ def _general_features(batch, method, calibration, scan) -> PulseFeatures:
     window = max(4, 2 * int(round(16e-6 / ts)))
     batch, repaired, glitch = repair_glitches(batch, int(round(64e-6 / ts)), scan)
     ql = decay_loaded_q(batch.probe, stop, ts, batch.f0_hz)
-    inv = identify(batch, "inverse", calibration=calibration, keep_traces=True, fits=False, scan=scan)
+    inv = identify(batch, "inverse", calibration=calibration, keep_traces=True, fits=False, scan=scan, cavity=cavity)
     status = inv.status
     trace_w12, trace_dw = inv.extra["half_bandwidth_trace"], inv.extra["detuning_trace"]
     index = np.arange(n)
@@ -218,7 +229,7 @@ def _general_features(batch, method, calibration, scan) -> PulseFeatures:
     if method == "physics":
         eigenvalue = -w12 + 1j * dw
     elif method in ("subspace", "greybox"):
-        result = identify(batch, method, calibration=calibration, fits=False, scan=scan)
+        result = identify(batch, method, calibration=calibration, fits=False, scan=scan, cavity=cavity)
         eigenvalue = result.eigenvalues[..., 0]
         status = result.status
     else:

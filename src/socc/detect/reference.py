@@ -66,8 +66,8 @@ class NominalReference:
 
     def follow(self, features: dict, accepted: np.ndarray, rate: float):
         """Follow slow drifts: move the medians of the ``accepted`` cavities (bool (n_cavities,))
-        by ``rate`` of their difference to this pulse's ``features`` (name -> (1, n_cavities));
-        the spreads stay (a re-learn estimates them anew)."""
+        by ``rate`` (a number or one per cavity) of their difference to this pulse's
+        ``features`` (name -> (1, n_cavities)); the spreads stay (a re-learn estimates them anew)."""
         for name in self.median:
             values = np.asarray(features[name])[0]
             ok = accepted & np.isfinite(values)

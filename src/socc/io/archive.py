@@ -54,6 +54,9 @@ class ArchiveWriter(FileOwner):
     decisions : bool
         Create the optional group `/decisions` (socc's addition: ``alarm`` int8, ``score``
         float64, ``status`` str, per pulse and cavity), for closed-loop runs.
+    beam : bool
+        Create the optional dataset ``beam_current`` (float32, (n_pulses, n_samples), mA): the
+        station has beam. A batch without beam current is then recorded with zero current.
 
     Examples
     --------
@@ -63,7 +66,7 @@ class ArchiveWriter(FileOwner):
 
     def __init__(self, path, cavities, n_samples, *, sample_rate_hz=1e6, f0_hz=1.3e9, station=None,
                  dtype=np.complex64, truth=False, quench_limit=None, overwrite=False, chunk_pulses=16,
-                 compression=None, decisions=False):
+                 compression=None, decisions=False, beam=False):
         self.path = Path(path)
         if self.path.exists() and not overwrite:
             raise FileExistsError(f"{self.path} exists; pass overwrite=True (--overwrite) to replace it")
@@ -98,6 +101,10 @@ class ArchiveWriter(FileOwner):
         f.create_dataset("timestamp", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(1024,))
         f.create_dataset("setpoint", shape=(0, n_cav), maxshape=(None, n_cav), dtype=np.float64,
                          chunks=(256, n_cav))
+        self._beam = bool(beam)
+        if self._beam:
+            f.create_dataset("beam_current", shape=(0, self.n_samples), maxshape=(None, self.n_samples),
+                             dtype=np.float32, chunks=(chunk_pulses, self.n_samples), **options)
         if self._truth:
             g = f.create_group("truth")
             per_pulse = dict(shape=(0, n_cav), maxshape=(None, n_cav), chunks=(256, n_cav))
@@ -105,6 +112,8 @@ class ArchiveWriter(FileOwner):
             for name in ("q0_min", "half_bandwidth_hz", "detuning_hz"):
                 g.create_dataset(name, dtype=np.float64, **per_pulse)
             g.create_dataset("fault", dtype=h5py.string_dtype(), **per_pulse)
+            g.create_dataset("external_q", dtype=np.float64, **per_pulse)
+            g.create_dataset("beam_ma", shape=(0,), maxshape=(None,), chunks=(1024,), dtype=np.float64)
             g.create_dataset("quench_limit", data=np.asarray(quench_limit, float).reshape(n_cav))
         self._decisions = bool(decisions)
         if self._decisions:
@@ -114,6 +123,14 @@ class ArchiveWriter(FileOwner):
             g.create_dataset("score", dtype=np.float64, **per_pulse)
             g.create_dataset("status", dtype=h5py.string_dtype(), **per_pulse)
         f.flush()
+        # handles kept: a lookup by name costs more than a small write
+        self._sets = {name: f[name] for name in (*_WAVEFORMS, "pulse_id", "timestamp", "setpoint")}
+        if self._beam:
+            self._sets["beam_current"] = f["beam_current"]
+        for group in ("truth", "decisions"):
+            if group in f:
+                self._sets.update({f"{group}/{name}": f[group][name] for name in f[group] if name != "quench_limit"})
+        self._dtype = dtype
         self.n_pulses = 0
         self._last_id = None
 
@@ -133,40 +150,63 @@ class ArchiveWriter(FileOwner):
             raise ValueError(f"pulse_id {batch.pulse_id[0]} does not follow the last one written ({self._last_id})")
         if self._truth and truth is None:
             raise ValueError("this archive has a truth group: append(batch, truth) needs the truth")
+        if batch.has_beam and not self._beam:
+            raise ValueError(f"{self.path} was created without beam_current (beam=False) but the batch has beam")
         f, start, stop = self._file, self.n_pulses, self.n_pulses + batch.n_pulses
+        sets = self._sets
+
+        def put(name, data):
+            sets[name].resize(stop, axis=0)
+            sets[name][start:stop] = data
+
         reflected = batch.reflected if batch.reflected is not None else batch.probe - batch.forward
         for name, data in (("probe", batch.probe), ("forward", batch.forward), ("reflected", reflected)):
-            f[name].resize(stop, axis=0)
-            f[name][start:stop] = data
+            put(name, data.astype(self._dtype, copy=False))  # numpy converts faster than HDF5
         setpoint = batch.setpoint_per_cavity()
         if setpoint is None:
             setpoint = np.full((batch.n_pulses, batch.n_cavities), np.nan)
         for name, data in (("pulse_id", batch.pulse_id), ("timestamp", batch.timestamp), ("setpoint", setpoint)):
-            f[name].resize(stop, axis=0)
-            f[name][start:stop] = data
+            put(name, data)
+        if self._beam:
+            beam = batch.beam_current if batch.beam_current is not None else np.zeros((batch.n_pulses, batch.n_samples))
+            put("beam_current", beam.astype(np.float32))
         if self._truth:
-            g = f["truth"]
             for name in _TRUTH_PER_PULSE:
-                g[name].resize(stop, axis=0)
-                g[name][start:stop] = getattr(truth, name)
+                put(f"truth/{name}", getattr(truth, name))
             fault = truth.fault if truth.fault is not None else np.full(truth.label.shape, "")
-            g["fault"].resize(stop, axis=0)
-            g["fault"][start:stop] = np.asarray(fault, dtype=object)
+            put("truth/fault", np.asarray(fault, dtype=object))
+            shape = truth.label.shape
+            put("truth/external_q", np.full(shape, np.nan) if truth.external_q is None else truth.external_q)
+            put("truth/beam_ma", np.full(shape[0], np.nan) if truth.beam_ma is None else truth.beam_ma)
         if self._decisions:
-            g = f["decisions"]
             shape = (batch.n_pulses, batch.n_cavities)
             d = decisions or {}
-            values = {"alarm": np.asarray(d.get("alarm", np.zeros(shape)), np.int8),
-                      "score": np.asarray(d.get("score", np.full(shape, np.nan)), float),
-                      "status": np.asarray(d.get("status", np.full(shape, "")), dtype=object)}
-            for name, value in values.items():
-                g[name].resize(stop, axis=0)
-                g[name][start:stop] = value
+            put("decisions/alarm", np.asarray(d.get("alarm", np.zeros(shape)), np.int8))
+            put("decisions/score", np.asarray(d.get("score", np.full(shape, np.nan)), float))
+            put("decisions/status", np.asarray(d.get("status", np.full(shape, "")), dtype=object))
         self.n_pulses = stop
         if batch.n_pulses:
             self._last_id = int(batch.pulse_id[-1])
         f.flush()
         f.attrs["committed_pulses"] = np.int64(stop)
+        f.flush()
+
+    def add_events(self, events) -> None:
+        """Record operator events, ``(pulse_id, cavity name, kind)`` each (group ``/events``)."""
+        events = list(events)
+        if not events or self._file is None:
+            return
+        f = self._file
+        if "events" not in f:
+            g = f.create_group("events")
+            g.create_dataset("pulse_id", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(256,))
+            g.create_dataset("cavity", shape=(0,), maxshape=(None,), dtype=h5py.string_dtype(), chunks=(256,))
+            g.create_dataset("kind", shape=(0,), maxshape=(None,), dtype=h5py.string_dtype(), chunks=(256,))
+        g = f["events"]
+        start, stop = g["pulse_id"].shape[0], g["pulse_id"].shape[0] + len(events)
+        for index, name in enumerate(("pulse_id", "cavity", "kind")):
+            g[name].resize(stop, axis=0)
+            g[name][start:stop] = np.array([e[index] for e in events], dtype=np.int64 if index == 0 else object)
         f.flush()
 
     def close(self, complete: bool = True) -> None:
@@ -216,6 +256,8 @@ class ArchiveInfo:
     first_pulse_id: int | None
     last_pulse_id: int | None
     state: str | None = None
+    has_beam: bool = False
+    has_events: bool = False
 
 
 class _Archive(FileOwner):
@@ -312,6 +354,18 @@ class _Archive(FileOwner):
             if sp.dtype.kind != "f" or sp.shape[1:] not in ((), (n_cav,)) or sp.shape[0] < n_pulses:
                 self._fail(f"dataset 'setpoint' has shape {sp.shape} dtype {sp.dtype}, expected float64 "
                            f"({n_pulses},) or ({n_pulses}, {n_cav})")
+        has_beam = "beam_current" in f
+        if has_beam:
+            beam = f["beam_current"]
+            if beam.dtype.kind != "f" or beam.ndim != 2 or beam.shape[1] != n_samples or beam.shape[0] < n_pulses:
+                self._fail(f"dataset 'beam_current' has shape {beam.shape} dtype {beam.dtype}, expected float32 "
+                           f"({n_pulses}, {n_samples}) (mA on the waveform time base)")
+        has_events = "events" in f
+        if has_events:
+            g = f["events"]
+            for name in ("pulse_id", "cavity", "kind"):
+                if name not in g or g[name].ndim != 1 or g[name].shape != g["pulse_id"].shape:
+                    self._fail(f"group 'events' needs 1-d datasets pulse_id, cavity and kind of one length")
         has_truth = "truth" in f
         if has_truth:
             g = f["truth"]
@@ -328,7 +382,7 @@ class _Archive(FileOwner):
             station=_text(attrs["station"]) if "station" in attrs else None, dtype=str(probe.dtype),
             has_reflected="reflected" in f, has_setpoint="setpoint" in f, has_truth=has_truth,
             first_pulse_id=int(ids[0]) if n_pulses else None, last_pulse_id=int(ids[-1]) if n_pulses else None,
-            state=_text(attrs["state"]) if "state" in attrs else None,
+            state=_text(attrs["state"]) if "state" in attrs else None, has_beam=has_beam, has_events=has_events,
         )
 
     def _read(self, name, start, stop):
@@ -355,7 +409,16 @@ class _Archive(FileOwner):
             sample_rate_hz=info.sample_rate_hz, pulse_id=self._read("pulse_id", start, stop),
             timestamp=self._read("timestamp", start, stop), setpoint=setpoint, cavities=info.cavities,
             f0_hz=info.f0_hz, station=info.station,
+            beam_current=self._read("beam_current", start, stop) if info.has_beam else None,
         )
+
+    def events(self):
+        """The operator events of the archive (socc's optional group ``/events``): a list of
+        ``(pulse_id, cavity name, kind)``, e.g. a coupler move (``qext-move``); [] without."""
+        if not self.info.has_events:
+            return []
+        g = self._file["events"]
+        return [(int(p), _text(c), _text(k)) for p, c, k in zip(g["pulse_id"][()], g["cavity"][()], g["kind"][()])]
 
     def truth(self, start=0, stop=None) -> Truth | None:
         if not self.info.has_truth:
@@ -366,10 +429,12 @@ class _Archive(FileOwner):
         if "fault" in self._file["truth"]:
             fault = np.array([[_text(x) for x in row] for row in read("fault")], dtype=object)
             fault = fault.reshape(stop - start, self.info.n_cavities).astype(str)
+        optional = lambda name: read(name) if name in self._file["truth"] else None
         return Truth(
             label=read("label").astype(np.int8), q0_min=read("q0_min"),
             half_bandwidth_hz=read("half_bandwidth_hz"), detuning_hz=read("detuning_hz"),
             quench_limit=self._file["truth/quench_limit"][()], fault=fault,
+            external_q=optional("external_q"), beam_ma=optional("beam_ma"),
         )
 
     @property

@@ -29,10 +29,12 @@ def _record(chunks, path, progress, writer_options):
         for batch, truth in chunks:
             if writer is None:
                 limit = truth.quench_limit if truth is not None else None
+                options = dict(writer_options)
+                options.setdefault("beam", batch.beam_current is not None)
                 writer = ArchiveWriter(
                     path, batch.cavities, batch.n_samples, sample_rate_hz=batch.sample_rate_hz,
                     f0_hz=batch.f0_hz, station=batch.station, truth=truth is not None, quench_limit=limit,
-                    overwrite=True, **writer_options,
+                    overwrite=True, **options,
                 )
             writer.append(batch, truth)
             if progress is not None:

@@ -47,6 +47,20 @@ class PulseResult:
     decided: bool = True                     # False: no cavity could be decided (counts as missed)
 
 
+def _stack(batches) -> PulseBatch:
+    """One batch of the learning pulses, stacked once."""
+    first = batches[0]
+    stack = lambda name: None if getattr(first, name) is None else np.concatenate([getattr(b, name) for b in batches])
+    from ..pulses import concatenate
+
+    if all(b.beam_current is None for b in batches):
+        return PulseBatch(stack("forward"), stack("probe"), reflected=stack("reflected"),
+                          sample_rate_hz=first.sample_rate_hz, pulse_id=stack("pulse_id"),
+                          timestamp=stack("timestamp"), setpoint=stack("setpoint"), cavities=first.cavities,
+                          f0_hz=first.f0_hz, station=first.station)
+    return concatenate(batches)
+
+
 class StationEngine:
     """Detector, reference and set-point laws of one station.
 
@@ -115,6 +129,9 @@ class StationEngine:
         start = min(start, 0.999 * limit)
         options = dict(self.config.socc)
         options.setdefault("max_rise", self.config.rise_limit)
+        # the service's audit log keeps every write on disk; in memory a short ring is enough
+        # (32 laws x 10,000 records would be 320,000 objects for the garbage collector to scan)
+        options.setdefault("audit_size", 200)
         return SOCCController(start, limit, hard_max=max(hard_max, limit), **options)
 
     def set_readback(self, c, value) -> None:
@@ -161,11 +178,17 @@ class StationEngine:
                                                      np.stack([pulse.parts[(name, 1, c)] for c in present]))
             waves[name] = wave
         setpoint = np.where(np.isfinite(self.readback), self.readback, np.nan)
+        beam = pulse.station_parts.get("beam_current")
+        if beam is not None:  # a current of another length than the waveforms is not this pulse's
+            beam = np.asarray(beam, float)
+            beam = beam[None] if beam.shape == (n_samples,) and np.all(np.isfinite(beam)) else None
+            if beam is not None:
+                beam = np.maximum(beam, 0.0)  # a monitor's offset below zero is no current
         return PulseBatch(waves["forward"][None], waves["probe"][None],
                           reflected=waves["reflected"][None] if "reflected" in waves else None,
                           sample_rate_hz=self.sample_rate_hz, pulse_id=[pulse.pulse_id],
                           timestamp=[pulse.timestamp], setpoint=setpoint[None], cavities=self.config.cavities,
-                          f0_hz=self.f0_hz, station=self.config.name)
+                          f0_hz=self.f0_hz, station=self.config.name, beam_current=beam)
 
     def on_pulse(self, pulse, now) -> PulseResult:
         """Decide one assembled pulse (see the module notes)."""
@@ -204,9 +227,7 @@ class StationEngine:
         if pulse.present.any():  # a cavity whose waveforms are missing is learnt later (partial fit)
             self._reference.append(batch)
         if len(self._reference) >= int(self._detector_options.get("reference_pulses", 50)):
-            from .. import concatenate
-
-            reference = concatenate(self._reference)
+            reference = _stack(self._reference)
             try:
                 from sklearn.base import clone
 

@@ -54,10 +54,14 @@ class SimulatedIOC:
     isolate : bool
         Serve on loopback with a random port only (tests); the configuration a client needs
         is then :attr:`conf`, once :attr:`started` is set.
+    beam_pv : bool, optional
+        Publish ``{P}BEAM:CURRENT`` (default: when the scenario has beam). False serves a
+        station with beam that does not publish its current (what socc must then say).
     """
 
     def __init__(self, prefix, n_cavities, seed=0, *, scenario="nominal", rate=10.0, pulses=None, truth=None,
-                 hard_max=None, limiter_error=0.05, first_pulse_id=1, server_conf=None, channels=None, isolate=False):
+                 hard_max=None, limiter_error=0.05, first_pulse_id=1, server_conf=None, channels=None, isolate=False,
+                 beam_pv=None):
         from ..cavity import Station
         from ..cavity.scenarios import make_scenario
 
@@ -87,6 +91,8 @@ class SimulatedIOC:
         self.resumed.set()
         self.writes = []  # (cavity, value, accepted) of every put, for tests and logs
         self._lock = threading.Lock()
+        has_beam = getattr(self.scenario, "has_beam", False)
+        self.publishes_beam = has_beam if beam_pv is None else bool(beam_pv)
         self._make_pvs()
 
     @property
@@ -114,6 +120,11 @@ class SimulatedIOC:
             sp.put(self._put_setpoint(c))
             self.sp.append(sp)
             self.pvs[self.channels.pv("setpoint", self.prefix, name)] = sp
+        self.beam_pv = None
+        if self.publishes_beam:
+            self.beam_pv = SharedPV(nt=self._wave_nt, initial={"value": np.zeros(2), "display.units": "mA",
+                                                                "timeStamp": now, "alarm.severity": INVALID})
+            self.pvs[self.channels.pv("beam_current", self.prefix)] = self.beam_pv
         for key, value, units in zip(("sample_rate", "rf_frequency"), self._station_values(), ("Hz", "Hz")):
             self.pvs[self.channels.pv(key, self.prefix)] = SharedPV(
                 nt=self._scalar_nt, initial={"value": float(value), "display.units": units, "timeStamp": now})
@@ -150,24 +161,39 @@ class SimulatedIOC:
     # -- serving ---------------------------------------------------------------------------
     def _fire(self, index):
         """Simulate pulse ``index`` and post its waveforms; returns the record."""
-        planned, faults, rf_on = self.scenario.plan(index)
-        with self._lock:
-            moved = np.abs(planned - self._planned) > 1e-9  # the scenario's operator moved a set point
-            self._planned = planned.copy()
-            self.setpoint[moved] = planned[moved]
-            setpoint = self.setpoint.copy()
-        for c in np.flatnonzero(moved):
+        from ..cavity.scenarios import run_pulse
+
+        used = {}
+
+        def setpoint_of(planned):
+            with self._lock:
+                moved = np.abs(planned - self._planned) > 1e-9  # the scenario's operator moved a set point
+                self._planned = planned.copy()
+                self.setpoint[moved] = planned[moved]
+                used["setpoint"], used["moved"] = self.setpoint.copy(), moved
+            return used["setpoint"]
+
+        record = run_pulse(self.scenario, self.station, index, setpoint=setpoint_of)
+        setpoint = used["setpoint"]
+        for c in np.flatnonzero(used["moved"]):
             self.sp[c].post({"value": float(setpoint[c]), "timeStamp": stamp(time.time())})
-        record = self.station.step(setpoint, faults, rf_on)
-        self.scenario.observe(record)
         pulse_id = self.first_pulse_id + index
         when = stamp(time.time(), pulse_id)
-        waves = {"probe": record.probe, "forward": record.forward, "reflected": record.reflected}
+        self._post_waveforms({"probe": record.probe, "forward": record.forward, "reflected": record.reflected}, when)
+        self._post_beam(record.beam_current, when)
+        return pulse_id, when, setpoint, record
+
+    def _post_beam(self, current, when):
+        if self.beam_pv is not None:
+            current = np.zeros(self.config.timing.n_samples) if current is None else current
+            self.beam_pv.post({"value": np.asarray(current, float), "timeStamp": when, "alarm.severity": NO_ALARM})
+
+    def _post_waveforms(self, waves, when):
+        """Every waveform of one pulse, each split into its two PVs once for all cavities."""
+        split = {name: self.channels.split(wave) for name, wave in waves.items()}
         for c, entry in enumerate(self.waveforms):
             for (wave, part), pv in entry.items():
-                value = self.channels.split(waves[wave][c])[part]
-                pv.post({"value": value, "timeStamp": when, "alarm.severity": NO_ALARM})
-        return pulse_id, when, setpoint, record
+                pv.post({"value": split[wave][part][c], "timeStamp": when, "alarm.severity": NO_ALARM})
 
     def run(self):
         """Serve until ``pulses`` are done or :meth:`stop`."""
@@ -200,7 +226,10 @@ class SimulatedIOC:
                     pulse_id, when, setpoint, record = self._fire(index)
                     if truth is not None and record is not None:
                         seconds = when["secondsPastEpoch"] + when["nanoseconds"] * 1e-9
-                        truth.append(pulse_id, seconds, setpoint, Truth.from_records([record], self.config.quench_limit))
+                        timing = self.config.timing
+                        field = np.abs(record.probe[:, timing.fill_end:timing.flattop_end]).mean(axis=1)
+                        truth.append(pulse_id, seconds, setpoint, Truth.from_records([record], self.config.quench_limit),
+                                     field)
                     index += 1
                     self.served = index
                 complete = self.pulses is not None and index >= self.pulses
@@ -247,6 +276,7 @@ class ReplayIOC(SimulatedIOC):
             self.resumed.set()
         self.writes = []
         self._lock = threading.Lock()
+        self.publishes_beam = info.has_beam
         self._make_pvs()
 
     @property
@@ -261,11 +291,8 @@ class ReplayIOC(SimulatedIOC):
         pulse_id = int(batch.pulse_id[0])
         when = stamp(float(batch.timestamp[0]), pulse_id)
         reflected = batch.reflected if batch.reflected is not None else batch.probe - batch.forward
-        waves = {"probe": batch.probe[0], "forward": batch.forward[0], "reflected": reflected[0]}
-        for c, entry in enumerate(self.waveforms):
-            for (wave, part), pv in entry.items():
-                pv.post({"value": self.channels.split(waves[wave][c])[part], "timeStamp": when,
-                         "alarm.severity": NO_ALARM})
+        self._post_waveforms({"probe": batch.probe[0], "forward": batch.forward[0], "reflected": reflected[0]}, when)
+        self._post_beam(None if batch.beam_current is None else batch.beam_current[0], when)
         return pulse_id, when, None, None
 
     def run(self):

@@ -37,6 +37,7 @@ class ServicePVs:
 
         self.prefix = prefix
         self.cavities = tuple(cavities)
+        self._values = {}
         self._nt = {"d": NTScalar("d", display=True), "i": NTScalar("i", display=True),
                     "l": NTScalar("l", display=True), "enum": NTEnum()}
         now = stamp(time.time())
@@ -82,8 +83,31 @@ class ServicePVs:
             self.station["RELEARN"].put(put_relearn)
 
     # -- posting ---------------------------------------------------------------------------
+    def _value(self, pv):
+        """The Value this PV is posted with, built once (p4p copies a Value when it is posted,
+        so one per PV can be refilled: three times cheaper than wrapping a dict every time)."""
+        value = self._values.get(id(pv))
+        if value is None:
+            value = self._values[id(pv)] = pv.current().raw if hasattr(pv.current(), "raw") else pv.current()
+        return value
+
     def _post(self, pv, code, value, when, severity=NO_ALARM):
-        pv.post({"value": value, "timeStamp": when, "alarm.severity": severity})
+        V = self._value(pv)
+        V["value"] = value
+        V["timeStamp.secondsPastEpoch"] = when["secondsPastEpoch"]
+        V["timeStamp.nanoseconds"] = when["nanoseconds"]
+        V["timeStamp.userTag"] = when["userTag"]
+        V["alarm.severity"] = severity
+        pv.post(V)
+
+    def _post_enum(self, pv, index, when, severity=NO_ALARM):
+        V = self._value(pv)
+        V["value.index"] = index
+        V["timeStamp.secondsPastEpoch"] = when["secondsPastEpoch"]
+        V["timeStamp.nanoseconds"] = when["nanoseconds"]
+        V["timeStamp.userTag"] = when["userTag"]
+        V["alarm.severity"] = severity
+        pv.post(V)
 
     def post_pulse(self, result, missed: int, latency_ms: float | None = None, station_setpoint=None) -> None:
         """Post every cavity's decision and the station's counters for one decided pulse."""
@@ -92,8 +116,7 @@ class ServicePVs:
             alarm = int(bool(result.alarm[c]))
             self._post(entry["ALARM"], "i", alarm, when, MAJOR if alarm else NO_ALARM)
             status = str(result.status[c])
-            entry["STATUS"].post({"value": {"index": STATUSES.index(status), "choices": list(STATUSES)},
-                                  "timeStamp": when, "alarm.severity": STATUS_SEVERITY[status]})
+            self._post_enum(entry["STATUS"], STATUSES.index(status), when, STATUS_SEVERITY[status])
             for key, value in (("SCORE", result.score[c]), ("HALF_BW", result.half_bandwidth_hz[c]),
                                ("SETPOINT", result.setpoint[c])):
                 value = float(value)
@@ -116,10 +139,8 @@ class ServicePVs:
         self._post(self.station["HEARTBEAT"], "l", int(count), stamp(time.time()))
 
     def post_state(self, state: str) -> None:
-        self.station["STATE"].post({"value": {"index": STATES.index(state), "choices": list(STATES)},
-                                    "timeStamp": stamp(time.time()),
-                                    "alarm.severity": MINOR if state in ("holding", "starting") else NO_ALARM})
+        self._post_enum(self.station["STATE"], STATES.index(state), stamp(time.time()),
+                        MINOR if state in ("holding", "starting") else NO_ALARM)
 
     def post_mode(self, mode: str) -> None:
-        self.station["MODE"].post({"value": {"index": MODES.index(mode), "choices": list(MODES)},
-                                   "timeStamp": stamp(time.time())})
+        self._post_enum(self.station["MODE"], MODES.index(mode), stamp(time.time()))

@@ -4,7 +4,10 @@ Threads: p4p's client calls back with every waveform update (queued with its arr
 one engine thread assembles pulses (:mod:`.assembly`), decides them (:mod:`.engine`) and posts
 socc's PVs (:mod:`.pvs`); a writer thread makes the set-point puts (a put that blocks or fails
 never stalls the decisions; a refused one is reported and not retried blindly); a recorder
-thread appends to the rotating archives (:mod:`.recorder`). Puts to socc's own PVs (MODE,
+process appends to the rotating archives (:mod:`.recorder`; HDF5 holds the interpreter lock, so
+it works outside the decisions' process). The compiled kernels run on one thread unless
+``NUMBA_NUM_THREADS`` says otherwise: a station's service is budgeted one core, and kernels split
+over threads wait for their slowest part when the other core is busy. Puts to socc's own PVs (MODE,
 RELEARN) are validated, checked against the access-security file and written to the audit log,
 then applied by the engine thread. The service survives restarts of the station IOC and of the
 network (the client reconnects; a restarted pulse counter starts a fresh assembly; stale data
@@ -32,6 +35,15 @@ __all__ = ["StationService", "StationUnreachable"]
 
 _log = logging.getLogger("socc.service")
 STATE_FORMAT = "socc-service-state"
+
+
+def _freeze_long_lived():
+    """Move what exists now (libraries, kernels, the reference) out of the garbage collector's
+    reach: a full collection over them takes some 0.1 s, a pause the decisions would wait for."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 class StationUnreachable(RuntimeError):
@@ -85,7 +97,7 @@ class StationService:
         self.commands = queue.Queue()
         self.parts = queue.Queue()
         self.writes = queue.Queue()
-        self.records = queue.Queue(maxsize=200)
+        self.recorder = None
         self.stopping = threading.Event()
         self.ready = threading.Event()
         self.missed = 0
@@ -100,7 +112,7 @@ class StationService:
 
     # -- start-up ---------------------------------------------------------------------------
     def _get(self, name, timeout):
-        return self.context.get(name, timeout=timeout)
+        return self.context.get(name, timeout=timeout)["value"]  # raw Values (nt=False): no unwrap per update
 
     def _discover(self):
         """Wait for the station: its sample rate, RF frequency, which set points it has, beam."""
@@ -238,52 +250,49 @@ class StationService:
     def _on_part(self, name, part, cavity):
         def callback(value):
             now = time.monotonic()
-            raw = getattr(value, "raw", None)
-            if raw is None:  # Disconnected, RemoteError: the assembly's timeout handles it
+            if isinstance(value, Exception):  # Disconnected, RemoteError: the assembly's timeout handles it
                 return
-            if raw["alarm.severity"] >= 3:  # INVALID: the value carries no data (e.g. an IOC's placeholder)
+            if value["alarm.severity"] >= 3:  # INVALID: the value carries no data (e.g. an IOC's placeholder)
                 return
-            seconds = raw["timeStamp.secondsPastEpoch"] + raw["timeStamp.nanoseconds"] * 1e-9
-            self.parts.put((name, part, cavity, raw["timeStamp.userTag"], seconds, np.asarray(value), now))
+            stamp = value["timeStamp"]
+            seconds = stamp["secondsPastEpoch"] + stamp["nanoseconds"] * 1e-9
+            self.parts.put((name, part, cavity, stamp["userTag"], seconds, value["value"], now))
         return callback
 
     def _on_readback(self, cavity):
         def callback(value):
-            if getattr(value, "raw", None) is not None and value.raw["alarm.severity"] < 3:
-                self.commands.put(("readback", (cavity, self.config.channels.setpoint_in(value))))
+            if not isinstance(value, Exception) and value["alarm.severity"] < 3:
+                self.commands.put(("readback", (cavity, self.config.channels.setpoint_in(value["value"]))))
         return callback
 
     # -- threads ----------------------------------------------------------------------------
     def _writer(self):
+        """The set-point puts of each pulse in one concurrent put (no get before it)."""
         while True:
-            item = self.writes.get()
-            if item is None:
-                return
-            cavity, pv, value, reason, pulse_id = item
-            try:
-                self.context.put(pv, self.config.channels.setpoint_out(value), timeout=2.0)
-                self.audit.record("socc", "setpoint", cavity=self.config.cavities[cavity], pv=pv, to=value,
-                                  pulse_id=pulse_id, why=reason)
-            except Exception as error:
-                self.commands.put(("refused", cavity))
-                self.audit.record("socc", "setpoint refused", cavity=self.config.cavities[cavity], pv=pv, to=value,
-                                  pulse_id=pulse_id, why=reason, error=str(error))
-                _log.warning("the station refused %s = %.4f: %s", pv, value, error)
-
-    def _recorder(self):
-        from .recorder import RotatingRecorder
-
-        recorder = RotatingRecorder(self.archive, station=self.config.name or self.prefix.strip(":").replace(":", "-"),
-                                    rotate_mb=self.config.rotate_mb, rotate_minutes=self.config.rotate_minutes)
-        try:
+            batch = [self.writes.get()]
             while True:
-                item = self.records.get()
-                if item is None:
-                    return
-                recorder.append(*item)
-        finally:
-            recorder.close()
-            self.archive_files = list(recorder.closed_files)
+                try:
+                    batch.append(self.writes.get_nowait())
+                except queue.Empty:
+                    break
+            done = any(item is None for item in batch)
+            batch = [item for item in batch if item is not None]
+            if batch:
+                names = [pv for _, pv, _, _, _ in batch]
+                values = [{"value": self.config.channels.setpoint_out(v)} for _, _, v, _, _ in batch]
+                results = self.context.put(names, values, timeout=2.0, throw=False, get=False)
+                for (cavity, pv, value, reason, pulse_id), outcome in zip(batch, results):
+                    name = self.config.cavities[cavity]
+                    if isinstance(outcome, Exception):
+                        self.commands.put(("refused", cavity))
+                        self.audit.record("socc", "setpoint refused", cavity=name, pv=pv, to=value,
+                                          pulse_id=pulse_id, why=reason, error=str(outcome))
+                        _log.warning("the station refused %s = %.4f: %s", pv, value, outcome)
+                    else:
+                        self.audit.record("socc", "setpoint", cavity=name, pv=pv, to=value, pulse_id=pulse_id,
+                                          why=reason)
+            if done:
+                return
 
     def _command(self, kind, payload):
         if kind == "mode":
@@ -297,7 +306,10 @@ class StationService:
             self.engine.refused(payload)
 
     def _handle(self, pulse):
+        learning = self.engine.state == "learning"
         result = self.engine.on_pulse(pulse, time.monotonic())
+        if learning and self.engine.state == "running":
+            _freeze_long_lived()  # the fitted reference joins the long-lived objects
         if not result.decided:
             self.missed += 1
         self.pvs.post_pulse(result, self.missed)
@@ -309,13 +321,10 @@ class StationService:
         for c, value in result.writes.items():
             pv = self.config.channels.pv("setpoint", self.prefix, self.config.cavities[c])
             self.writes.put((c, pv, value, result.reasons.get(c, ""), result.pulse_id))
-        if self.archive is not None and result.batch is not None:
-            try:
-                self.records.put_nowait((result.batch, {"alarm": result.alarm.astype(np.int8)[None],
-                                                        "score": np.asarray(result.score, float)[None],
-                                                        "status": np.asarray(result.status, dtype=object)[None]}))
-            except queue.Full:
-                self.recorder_dropped += 1
+        if self.recorder is not None and result.batch is not None:
+            self.recorder.append(result.batch, {"alarm": result.alarm.astype(np.int8)[None],
+                                                "score": np.asarray(result.score, float)[None],
+                                                "status": np.asarray(result.status, dtype=object)[None]})
 
     def _engine_loop(self):
         state = None
@@ -365,8 +374,14 @@ class StationService:
         """Serve until :meth:`stop` (or a signal the caller turns into it)."""
         from p4p.client.thread import Context
 
+        import os
+
+        import numba
+
+        if "NUMBA_NUM_THREADS" not in os.environ:
+            numba.set_num_threads(1)  # this thread's kernels: one core per station (see the module notes)
         kws = {} if self.client_conf is None else {"conf": self.client_conf, "useenv": False}
-        self.context = Context("pva", **kws)
+        self.context = Context("pva", nt=False, **kws)
         try:
             found = self._discover()
             if found is None:
@@ -388,11 +403,16 @@ class StationService:
                                             timeout_s=self.config.assembly_timeout_s)
             self._threads = [threading.Thread(target=self._writer, name="socc-writer", daemon=True)]
             if self.archive is not None:
-                self._threads.append(threading.Thread(target=self._recorder, name="socc-recorder", daemon=True))
+                from .recorder import RecorderProcess
+
+                station = self.config.name or self.prefix.strip(":").replace(":", "-")
+                self.recorder = RecorderProcess(self.archive, station=station, rotate_mb=self.config.rotate_mb,
+                                                rotate_minutes=self.config.rotate_minutes)
             for thread in self._threads:
                 thread.start()
             self._subscribe()
             self.pvs.post_state(self.engine.state)
+            _freeze_long_lived()
             self.ready.set()
             self._engine_loop()
         finally:
@@ -406,9 +426,12 @@ class StationService:
             subscription.close()
         self._subscriptions = []
         self.writes.put(None)
-        self.records.put(None)
         for thread in self._threads:
             thread.join(timeout=10)
+        if self.recorder is not None:
+            self.recorder.close()
+            self.archive_files = list(self.recorder.closed_files)
+            self.recorder_dropped = self.recorder.dropped
         if self.engine is not None:
             try:
                 self.save_state()

@@ -21,13 +21,13 @@ from numba import njit
 _FAST = {"reassoc", "contract"}  # vectorise; NaN/Inf semantics are kept
 
 
-@njit(cache=True, inline="always", fastmath=_FAST)
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def _minus_four(target, x, y, z, w, ax, ay, az, aw):
     for j in range(target.shape[0]):
         target[j] = target[j] - ax * x[j] - ay * y[j] - az * z[j] - aw * w[j]
 
 
-@njit(cache=True, inline="always", fastmath=_FAST)
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def _minus_four_twice(t0, t1, x, y, z, w, a0, a1, a2, a3, b0, b1, b2, b3):
     """Two trailing rows updated by the same four pivot rows, whose loads they share."""
     for j in range(t0.shape[0]):
@@ -36,13 +36,13 @@ def _minus_four_twice(t0, t1, x, y, z, w, a0, a1, a2, a3, b0, b1, b2, b3):
         t1[j] = t1[j] - b0 * xj - b1 * yj - b2 * zj - b3 * wj
 
 
-@njit(cache=True, inline="always", fastmath=_FAST)
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def _minus_one(target, x, ax):
     for j in range(target.shape[0]):
         target[j] -= ax * x[j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _pivot(a, k):
     """Row ``k`` of the factor from its updated row; False where the pivot is not positive."""
     d = a[k, k]
@@ -57,12 +57,12 @@ def _pivot(a, k):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _root(d):
     return np.sqrt(d) if d > 0.0 else -1.0  # -1 also for NaN
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _diagonal_four(a, k):
     """The 4 x 4 diagonal block of the panel at ``k`` factored in place, in scalars;
     0, or the first pivot that is not positive + 1 (``a`` then unchanged)."""
@@ -92,7 +92,7 @@ def _diagonal_four(a, k):
     return 0
 
 
-@njit(cache=True, inline="always", fastmath=_FAST)
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def _solve_four(x, y, z, w, i0, i1, i2, i3, r01, r02, r03, r12, r13, r23):
     """The panel's four rows right of its diagonal block: ``R_panel^-T`` applied, column by
     column, in one pass."""
@@ -104,7 +104,7 @@ def _solve_four(x, y, z, w, i0, i1, i2, i3, r01, r02, r03, r12, r13, r23):
         x[j], y[j], z[j], w[j] = v0, v1, v2, v3
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def cholesky_rows(a, n_rows):
     """Rows ``0 <= k < n_rows`` of the upper factor of symmetric ``a`` (its C upper triangle
     read, overwritten; columns up to ``a.shape[1]``). Returns 0, or ``k + 1`` for the first
@@ -139,7 +139,7 @@ def cholesky_rows(a, n_rows):
     return 0
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def gram_of_columns(a, rows_from, rows_to, cols_from, out, scratch):
     """``out = X' X`` with ``X = a[rows_from:rows_to, cols_from:]``, both triangles;
     ``scratch`` at least ``(a.shape[1] - cols_from, rows_to - rows_from)``."""

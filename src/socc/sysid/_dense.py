@@ -16,7 +16,7 @@ from ._tridiagonal import tridiagonal_eigenvalues
 _FAST = {"reassoc", "contract"}  # vectorise reductions; NaN/Inf semantics are kept
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _tridiagonalize(a, d, e):
     """Householder reduction of symmetric ``a`` (overwritten) to diagonal d, subdiagonal e.
 
@@ -73,7 +73,7 @@ def _tridiagonalize(a, d, e):
     e[n - 1] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def symmetric_eigenvalues(a):
     """Eigenvalues of symmetric ``a`` (not modified), descending; NaN if they do not converge.
 
@@ -85,7 +85,7 @@ def symmetric_eigenvalues(a):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def symmetric_eigenvalues_into(a, work, scratch, out):
     """:func:`symmetric_eigenvalues` into ``out (n,)`` with caller's scratch ``work (n, n)``,
     ``scratch (2, n)`` (no allocation in a pulse loop). Returns False where it failed."""
@@ -95,7 +95,7 @@ def symmetric_eigenvalues_into(a, work, scratch, out):
     return tridiagonal_eigenvalues(d, e, out)
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def small_matmul(a, b, out):
     """``out = a @ b`` by loops: for a few rows a BLAS call costs more than the product."""
     for i in range(a.shape[0]):
@@ -106,7 +106,7 @@ def small_matmul(a, b, out):
             out[i, j] = s
 
 
-@njit(cache=True, inline="always", fastmath=_FAST)
+@njit(cache=True, nogil=True, inline="always", fastmath=_FAST)
 def view_dot(x, y):
     """``x . y`` of two contiguous views indexed from 0 (vectorised: no negative-index test)."""
     acc = 0.0
@@ -115,7 +115,7 @@ def view_dot(x, y):
     return acc
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def _orthonormalize(q):
     """Modified Gram-Schmidt twice on the rows of q (n, size); False if rank-deficient."""
     n, size = q.shape
@@ -135,7 +135,7 @@ def _orthonormalize(q):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _symmetric_eig_2(a, b, c):
     """Eigenvalues (descending) and orthonormal vectors (columns) of ``[[a, b], [b, c]]``."""
     values = np.empty(2)
@@ -158,7 +158,7 @@ def _symmetric_eig_2(a, b, c):
     return values, vectors
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _small_symmetric_eig(t):
     """Cyclic Jacobi on a small symmetric matrix: eigenvalues (descending) and vectors
     (for 2 x 2 the one rotation in closed form)."""
@@ -204,7 +204,7 @@ def _small_symmetric_eig(t):
     return values[order], v[:, order].copy()
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def dominant_subspace(p, n, max_iterations=40):
     """Orthonormal eigenvectors (size, n) of the ``n`` largest eigenvalues of symmetric ``p``.
 
@@ -288,7 +288,7 @@ def dominant_subspace(p, n, max_iterations=40):
     return rotated, values, converged, residual
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve_small(lhs, rhs):
     """``lhs x = rhs`` by Gaussian elimination with partial pivoting; NaN where singular."""
     n = lhs.shape[0]

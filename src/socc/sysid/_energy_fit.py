@@ -25,7 +25,7 @@ from numba import njit, prange
 from .._threads import run_bounds
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _solve3(xx, xy):
     """Solve the symmetric 3x3 system with column scaling (Cramer); NaN if singular."""
     sc = np.empty(3)
@@ -54,23 +54,24 @@ def _solve3(xx, xy):
     return sol
 
 
-@njit(cache=True, parallel=True)
-def _fit_kernel(probe, forward, sample_time, window, threshold, stride, n_runs):
-    # probe, forward: (batch, n_samples) complex. Per entry: -Re p, Re g, Im g, Im p (p the
-    # trapezoidal pole (2/Ts) tanh(lambda Ts/2), mapped back by physics_fit),
+@njit(cache=True, nogil=True, parallel=True)
+def _fit_kernel(probe, forward, sample_time, window, threshold, stride, n_runs, beam, beam_gain, has_beam):
+    # probe, forward: (batch, n_samples) complex; beam (batch, n_samples) float and beam_gain
+    # (batch,) complex when has_beam, else (1, 1) and (1,) placeholders. Per entry: -Re p, Re g,
+    # Im g, Im p (p the trapezoidal pole (2/Ts) tanh(lambda Ts/2), mapped back by physics_fit),
     # samples used, rms residual of the energy equation.
     batch = probe.shape[0]
     out = np.full((batch, 6), np.nan)
     if n_runs == 1:  # no thread launch
-        _fit_run(0, batch, probe, forward, sample_time, window, threshold, stride, out)
+        _fit_run(0, batch, probe, forward, sample_time, window, threshold, stride, out, beam, beam_gain, has_beam)
         return out
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, batch)
-        _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out)
+        _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out, beam, beam_gain, has_beam)
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def block_layout(n_samples, window, stride):
     """Blocks for windows of ``window`` samples on a grid of step ``stride``: block size ``bs``
     (the largest dividing both), window and step in blocks, the number of grid points (windows
@@ -84,11 +85,11 @@ def block_layout(n_samples, window, stride):
     return bs, window // bs, stride // bs, n_grid, n_blocks
 
 
-@njit(cache=True)
-def block_sums(row_p, row_f, bs, n_blocks, blk):
+@njit(cache=True, nogil=True)
+def block_sums(row_p, row_f, bs, n_blocks, blk, row_b, has_beam):
     """Rows 0-3 of ``blk``: sums of Re/Im probe and forward over each block of ``bs`` samples but
     the last (only its first sample is needed, and it may be partial); rows 4-5: each block's
-    first probe sample."""
+    first probe sample; with ``has_beam``, row 6: sums of the beam current ``row_b``."""
     if bs == 4:
         for i in range(n_blocks - 1):
             o = 4 * i
@@ -112,18 +113,27 @@ def block_sums(row_p, row_f, bs, n_blocks, blk):
             blk[0, i], blk[1, i], blk[2, i], blk[3, i] = a0, a1, a2, a3
     for i in range(n_blocks):
         blk[4, i], blk[5, i] = row_p[bs * i].real, row_p[bs * i].imag
+    if has_beam:
+        for i in range(n_blocks - 1):
+            acc = 0.0
+            for j in range(bs * i, bs * i + bs):
+                acc += row_b[j]
+            blk[6, i] = acc
 
 
-@njit(cache=True)
-def window_means(blk, wb, step, n_grid, inv_w, grid):
+@njit(cache=True, nogil=True)
+def window_means(blk, wb, step, n_grid, inv_w, grid, has_beam):
     """Rows 0-3 of ``grid``: window means of Re/Im probe and forward at each grid point, from
-    running sums over the blocks; row 4: ``|probe mean|^2``. Returns its peak."""
-    s0 = s1 = s2 = s3 = 0.0
+    running sums over the blocks; row 4: ``|probe mean|^2``; with ``has_beam``, row 5: the
+    window mean of the beam current. Returns the peak of row 4."""
+    s0 = s1 = s2 = s3 = s6 = 0.0
     for i in range(wb):
         s0 += blk[0, i]
         s1 += blk[1, i]
         s2 += blk[2, i]
         s3 += blk[3, i]
+        if has_beam:
+            s6 += blk[6, i]
     peak = 0.0
     for g in range(n_grid):
         v_re, v_im = s0 * inv_w, s1 * inv_w
@@ -131,6 +141,8 @@ def window_means(blk, wb, step, n_grid, inv_w, grid):
         grid[2, g], grid[3, g] = s2 * inv_w, s3 * inv_w
         a = v_re * v_re + v_im * v_im
         grid[4, g] = a
+        if has_beam:
+            grid[5, g] = s6 * inv_w
         peak = max(peak, a)
         i0 = g * step
         if g + 1 < n_grid:
@@ -139,14 +151,18 @@ def window_means(blk, wb, step, n_grid, inv_w, grid):
                 s1 += blk[1, i0 + wb + j] - blk[1, i0 + j]
                 s2 += blk[2, i0 + wb + j] - blk[2, i0 + j]
                 s3 += blk[3, i0 + wb + j] - blk[3, i0 + j]
+                if has_beam:
+                    s6 += blk[6, i0 + wb + j] - blk[6, i0 + j]
     return peak
 
 
-@njit(cache=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
-def _normal_sums(blk, grid, wb, step, n_grid, scale, half_step, limit, acc):
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
+def _normal_sums(blk, grid, wb, step, n_grid, scale, half_step, limit, acc, h_re, h_im, has_beam):
     """Normal equations of ``Re(Vm* D) = -w12 |Vm|^2 + Re(g Vm* Fbar)`` over the grid points
     whose ``|Vbar|^2`` exceeds ``limit``, with the midpoint mean ``Vm = Vbar + D Ts / 2``
-    (``half_step = Ts / 2``), into ``acc``."""
+    (``half_step = Ts / 2``), into ``acc``. With ``has_beam`` the known beam term of the cavity
+    equation, ``h`` times the window mean of the current, is added to ``D`` (``dV/dt = lambda V +
+    g F - h I``), not to the midpoint mean."""
     s00 = s01 = s02 = s11 = s12 = s22 = 0.0
     t0 = t1 = t2 = 0.0
     s_imd = s_vf_re = s_vf_im = s_vv = s_yy = used = 0.0
@@ -158,6 +174,9 @@ def _normal_sums(blk, grid, wb, step, n_grid, scale, half_step, limit, acc):
         d_im = (blk[5, i + wb] - blk[5, i]) * scale
         v_re = (grid[0, g] + d_re * half_step) * m
         v_im = (grid[1, g] + d_im * half_step) * m
+        if has_beam:
+            d_re += h_re * grid[5, g]
+            d_im += h_im * grid[5, g]
         am = v_re * v_re + v_im * v_im
         cvf_re = v_re * f_re + v_im * f_im
         cvf_im = v_re * f_im - v_im * f_re
@@ -183,11 +202,11 @@ def _normal_sums(blk, grid, wb, step, n_grid, scale, half_step, limit, acc):
     acc[10], acc[11], acc[12], acc[13], acc[14] = s_imd, s_vf_re, s_vf_im, s_vv, used
 
 
-@njit(cache=True)
-def _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out):
+@njit(cache=True, nogil=True)
+def _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out, beam, beam_gain, has_beam):
     bs, wb, step, n_grid, n_blocks = block_layout(probe.shape[1], window, stride)
-    blk = np.empty((6, n_blocks))
-    grid = np.empty((5, max(n_grid, 0)))
+    blk = np.empty((7, n_blocks))
+    grid = np.empty((6, max(n_grid, 0)))
     acc = np.empty(15)
     xx = np.empty((3, 3))
     xy = np.empty(3)
@@ -196,11 +215,14 @@ def _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out
     for b in range(lo, hi):
         if n_grid < 8:
             continue
-        block_sums(probe[b], forward[b], bs, n_blocks, blk)
-        peak = window_means(blk, wb, step, n_grid, inv_w, grid)
+        row_b = beam[b if has_beam else 0]
+        h = beam_gain[b if has_beam else 0]
+        block_sums(probe[b], forward[b], bs, n_blocks, blk, row_b, has_beam)
+        peak = window_means(blk, wb, step, n_grid, inv_w, grid, has_beam)
         if not (peak > 0.0 and peak < np.inf):
             continue
-        _normal_sums(blk, grid, wb, step, n_grid, scale, 0.5 * sample_time, threshold * threshold * peak, acc)
+        _normal_sums(blk, grid, wb, step, n_grid, scale, 0.5 * sample_time, threshold * threshold * peak, acc,
+                     h.real, h.imag, has_beam)
         used = acc[14]
         if used < 8:
             continue

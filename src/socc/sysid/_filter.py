@@ -8,7 +8,7 @@ from numba import njit
 __all__ = ["simulate_state_space", "predict_state_space"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _run(A, B, C, D, K, u, y, x0, use_k):
     batch, n = A.shape[0], A.shape[1]
     m, l = B.shape[2], C.shape[1]

@@ -26,14 +26,14 @@ __all__ = ["hankel_gram", "first_block_row", "finite_pulses", "upper_cholesky"]
 _FAST = {"reassoc", "contract"}
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _channel(u, y, b, a):
     """Channel ``a`` of pulse ``b`` of ``w = [u; y]`` (a view)."""
     m = u.shape[1]
     return u[b, a] if a < m else y[b, a - m]
 
 
-@njit(cache=True, fastmath=_FAST, boundscheck=False)
+@njit(cache=True, nogil=True, fastmath=_FAST, boundscheck=False)
 def _lagged_block(x0, x1, x2, x3, z0, z1, z2, z3, n):
     """The 4 x 4 sums ``sum_k x_i[k] z_j[k]``: 16 accumulators that the compiler keeps in
     vector registers, 8 loads per 16 multiply-adds (plain dot products are load-bound)."""
@@ -74,7 +74,7 @@ def finite_pulses(u, y):
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _finite_runs(u, y, out, n_runs):
     if n_runs == 1:  # no thread launch
         _finite_run(0, u.shape[0], u, y, out)
@@ -84,7 +84,7 @@ def _finite_runs(u, y, out, n_runs):
         _finite_run(lo, hi, u, y, out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _finite_run(lo, hi, u, y, out):
     for b in range(lo, hi):
         for x in (u[b], y[b]):
@@ -102,7 +102,7 @@ def first_block_row(u, y, n_blocks):
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _first_block_rows(u, y, n_blocks, out, n_runs):
     if n_runs == 1:  # no thread launch
         _first_block_row(0, u.shape[0], u, y, n_blocks, out, 0)
@@ -112,7 +112,7 @@ def _first_block_rows(u, y, n_blocks, out, n_runs):
         _first_block_row(lo, hi, u, y, n_blocks, out, 0)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _first_block_row(lo, hi, u, y, n_blocks, out, base):
     """``out[b - base, d, a, e] = sum_{k<N} w[b, a, k] w[b, e, k + d]`` for pulses
     ``lo <= b < hi``, in blocks of 4 channels x 4 lags (the last block of each repeats its last
@@ -180,14 +180,14 @@ def hankel_gram(u: np.ndarray, y: np.ndarray, n_blocks: int, order: np.ndarray |
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fill_gram(first, u, y, n, out):
     edges = np.zeros((2, out.shape[1]))
     for b in range(first.shape[0]):
         natural_gram_into(first[b], u, y, b, n, edges, out[b])
 
 
-@njit(cache=True, inline="always", boundscheck=False, fastmath=_FAST)
+@njit(cache=True, nogil=True, inline="always", boundscheck=False, fastmath=_FAST)
 def _shifted_step(row, previous, tail, head, start, shift, stop, t_row, h_row):
     """``row[k] = previous[k - shift] + t_row tail[k] - h_row head[k]`` for ``start <= k < stop``,
     through views indexed from 0 (a negative index test per element would stop vectorisation)."""
@@ -199,7 +199,7 @@ def _shifted_step(row, previous, tail, head, start, shift, stop, t_row, h_row):
         r[k] = p[k] + t_row * t[k] - h_row * h[k]
 
 
-@njit(cache=True, boundscheck=False)
+@njit(cache=True, nogil=True, boundscheck=False)
 def natural_gram_into(first, u, y, b, n, edges, target):
     """Pulse ``b``'s Gram matrix in the natural order ``j c + ch``, whole, from its first block
     row ``first (n_blocks, c, c)``: block column 0 is ``T(0, i)^T``, every later entry
@@ -224,7 +224,7 @@ def natural_gram_into(first, u, y, b, n, edges, target):
         _shifted_step(row, target[r - c], tail, head, c, c, size, tail[r], head[r])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _moesp_position(j, ch, m, l, s):
     """Index of channel ``ch`` at shift ``j`` in :func:`moesp_gram_into`'s order."""
     if ch >= m:
@@ -236,7 +236,7 @@ def _moesp_position(j, ch, m, l, s):
     return m * s + j * m + ch               # Up
 
 
-@njit(cache=True, boundscheck=False)
+@njit(cache=True, nogil=True, boundscheck=False)
 def moesp_gram_into(first, u, y, b, n, m, edges, target, full_rows):
     """Pulse ``b``'s Gram matrix in MOESP's order, whole (:func:`natural_gram_into`), for an
     even number ``2s`` of blocks: SLICOT's ``[Uf Up Yp Yf]``, except that ``Uf`` holds its

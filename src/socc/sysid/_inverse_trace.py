@@ -19,14 +19,14 @@ from ._energy_fit import block_layout, block_sums, window_means
 PEAK_STRIDE = 4
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def trace_scratch(n_samples, window):
     """Scratch arrays for :func:`trace_row` on waveforms of ``n_samples`` (allocate once per run)."""
     _, _, _, n_grid, n_blocks = block_layout(n_samples, window, PEAK_STRIDE)
-    return np.empty((6, max(n_blocks, 1))), np.empty((5, max(n_grid, 1)))
+    return np.empty((7, max(n_blocks, 1))), np.empty((6, max(n_grid, 1)))
 
 
-@njit(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"})
+@njit(cache=True, nogil=True, fastmath={"nnan", "ninf", "nsz", "contract"})
 def _pole(n_re, n_im, vm_re, vm_im, sample_time):
     """``lambda`` (rad/s) from ``p = (D - g Fbar) / Vm``, ``Vm`` the midpoint window mean:
     ``p = (2/Ts) tanh(lambda Ts/2)``, so ``lambda = p (1 + (p Ts)^2 / 12)`` to 1e-13 relative."""
@@ -39,19 +39,21 @@ def _pole(n_re, n_im, vm_re, vm_im, sample_time):
     return p_re * q_re - p_im * q_im, p_re * q_im + p_im * q_re
 
 
-@njit(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"})
-def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride, blk, grid):
+@njit(cache=True, nogil=True, fastmath={"nnan", "ninf", "nsz", "contract"})
+def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride, blk, grid, beam, h, has_beam):
     """Fill ``w12[k]``, ``dw[k]`` (rad/s) of one waveform on the samples ``k = half + stride i``
     whose windowed field exceeds ``threshold`` of its peak; other samples are left untouched
-    (callers pre-fill NaN). ``blk``, ``grid``: scratch from :func:`trace_scratch`."""
+    (callers pre-fill NaN). ``blk``, ``grid``: scratch from :func:`trace_scratch`. With
+    ``has_beam``, the known beam term ``h I`` (``beam`` the current, mA) is part of the cavity
+    equation ``dV/dt = lambda V + g F - h I``."""
     n = probe.shape[0]
     half = window // 2
     bs, wb, step, n_grid, n_blocks = block_layout(n, window, PEAK_STRIDE)
     if n_grid < 1:
         return
     inv_w = 1.0 / window
-    block_sums(probe, forward, bs, n_blocks, blk)
-    peak2 = window_means(blk, wb, step, n_grid, inv_w, grid)
+    block_sums(probe, forward, bs, n_blocks, blk, beam, has_beam)
+    peak2 = window_means(blk, wb, step, n_grid, inv_w, grid, has_beam)
     if not peak2 > 0:
         return
     limit2 = threshold * threshold * peak2
@@ -68,6 +70,9 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
                 # D - g Fbar, and the midpoint mean Vbar + D Ts / 2
                 n_re = dv_re * scale - (g_re * fb_re - g_im * fb_im)
                 n_im = dv_im * scale - (g_re * fb_im + g_im * fb_re)
+                if has_beam:
+                    n_re += h.real * grid[5, gi]
+                    n_im += h.imag * grid[5, gi]
                 lam_re, lam_im = _pole(n_re, n_im, grid[0, gi] + dv_re * half_w, grid[1, gi] + dv_im * half_w,
                                        sample_time)
                 k = half + PEAK_STRIDE * gi
@@ -76,13 +81,16 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
         return
     # running sums over every sample (reals: compiled complex products carry NaN/Inf special
     # cases that cost more than the arithmetic)
-    sv_re = sv_im = sf_re = sf_im = 0.0
+    sv_re = sv_im = sf_re = sf_im = sb = 0.0
     for j in range(window):
         sv_re += probe[j].real
         sv_im += probe[j].imag
         sf_re += forward[j].real
         sf_im += forward[j].imag
+        if has_beam:
+            sb += beam[j]
     g_re, g_im = g_re * inv_w, g_im * inv_w
+    hb_re, hb_im = h.real * inv_w, h.imag * inv_w
     phase = 0  # (k - half) % stride without a division per sample
     # window [k - half, k - half + window); its difference sample k - half + window <= n - 1
     for k in range(half, n - window + half):
@@ -95,6 +103,9 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
             if vbar2 > limit2:
                 n_re = dv_re * scale - (g_re * sf_re - g_im * sf_im)
                 n_im = dv_im * scale - (g_re * sf_im + g_im * sf_re)
+                if has_beam:
+                    n_re += hb_re * sb
+                    n_im += hb_im * sb
                 lam_re, lam_im = _pole(n_re, n_im, vb_re + dv_re * half_w, vb_im + dv_im * half_w, sample_time)
                 w12[k] = -lam_re
                 dw[k] = lam_im
@@ -104,3 +115,5 @@ def trace_row(probe, forward, sample_time, window, threshold, g, w12, dw, stride
         new_f, old_f = forward[last], forward[first]
         sf_re += new_f.real - old_f.real
         sf_im += new_f.imag - old_f.imag
+        if has_beam:
+            sb += beam[last] - beam[first]

@@ -27,7 +27,7 @@ from ._dense import solve_small, view_dot
 _FAST = {"reassoc", "contract"}  # vectorise reductions; NaN/Inf semantics are kept
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST)
 def inputs_and_noise(work, u_rows, q, a, c, m, l, s, n, n_columns, dsyrk, dpotrf, dtrsm, B, D, sigma):
     """Fill ``B (n, m)``, ``D (l, m)``, ``sigma (n + l, n + l)`` of one pulse. ``work`` is the
     kernel's factor (upper triangle, C order) up to row ``2ms + ls`` with ``R12`` beside it,

@@ -29,7 +29,7 @@ from ._moesp_inputs import inputs_and_noise
 _EPS = 2.220446049250313e-16
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def moesp_observability(products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
                         gamma, A, C, sv, valid, bound, tolerance, all_values, inputs, B, D, sigma, n_runs):
     """Fill ``gamma (b, ls, n)``, ``A (b, n, n)``, ``C (b, l, n)``, ``sv (b, ls)``, ``valid (b,)``
@@ -57,7 +57,7 @@ def moesp_observability(products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm,
                            gamma, A, C, sv, valid, bound, tolerance, all_values, inputs, B, D, sigma)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _observability_run(lo, hi, products_ok, u, y, n_columns, m, l, s, n, dpotrf, dtrsm, dsyrk,
                        gamma, A, C, sv, valid, bound, tolerance, all_values, inputs, B, D, sigma):
     """Pulses ``lo <= b < hi`` of :func:`moesp_observability`, one set of scratch arrays."""

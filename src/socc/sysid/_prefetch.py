@@ -36,7 +36,7 @@ def prefetch(typingctx, array, index):
     return signature, codegen
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def prefetch_part(flat, part, n_parts):
     """Prefetch part ``part`` of ``n_parts`` of the 1-D array ``flat``, a cache line (8 float64) apart."""
     size = flat.shape[0]

@@ -24,7 +24,7 @@ from numba import njit
 _EPS2 = 2.0 ** -106  # (unit roundoff)^2: the split test on squared off-diagonals
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _eig_2(a, b, c):
     """Eigenvalues of ``[[a, b], [b, c]]`` as LAPACK ``dlae2`` (no overflow, accurate small one)."""
     sm, adf, ab = a + c, abs(a - c), abs(b + b)
@@ -41,12 +41,12 @@ def _eig_2(a, b, c):
     return rt1, (acmx / rt1) * acmn - (b / rt1) * b
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _negligible(e, d, i):
     return e[i] <= _EPS2 * abs(d[i] * d[i + 1])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ql(d, e, max_sweeps):
     """Root-free QL on diagonal ``d`` and squared off-diagonal ``e``, in place (unsorted
     eigenvalues in ``d``). False if ``max_sweeps`` were not enough."""
@@ -111,7 +111,7 @@ def _ql(d, e, max_sweeps):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def tridiagonal_eigenvalues(d, e, out):
     """Eigenvalues, descending into ``out (n,)``, of the symmetric tridiagonal matrix with
     diagonal ``d (n,)`` and off-diagonal ``e[:n - 1]`` (both overwritten). Returns False,

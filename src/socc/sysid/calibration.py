@@ -40,7 +40,7 @@ def reference_plane_mismatch(probe, forward, reflected, step=16):
     return out.reshape(shape)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _mismatch_runs(probe, forward, reflected, step, out, n_runs):
     if n_runs == 1:  # no thread launch
         _mismatch(0, probe.shape[0], probe, forward, reflected, step, out)
@@ -50,7 +50,7 @@ def _mismatch_runs(probe, forward, reflected, step, out, n_runs):
         _mismatch(lo, hi, probe, forward, reflected, step, out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _mismatch(lo, hi, probe, forward, reflected, step, out):
     for b in range(lo, hi):
         error = 0.0

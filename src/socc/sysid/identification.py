@@ -165,7 +165,7 @@ def _prepare_forward(batch, calibration):
 
 def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", decimation=None,
              block_rows=5, order=2, window=None, drive_gain=None, keep_traces=False, fits=True,
-             scan=None) -> Identification:
+             scan=None, cavity=None) -> Identification:
     """Identify every (pulse, cavity) of ``batch`` with one of ``METHODS``.
 
     Parameters
@@ -192,6 +192,11 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
     scan : tuple, optional
         The result of :func:`socc.sysid.pulse_status.scan_pulses` for this batch, if the
         caller has it already (it only depends on the waveforms).
+    cavity : CavityParameters, optional
+        The cavity type (R/Q and active length; default TESLA), used when the batch carries a
+        beam current: the beam is then a known input of every method (the term
+        ``-k_b I e^(j phi)`` of the energy balance; for ``subspace``, the forward wave with the
+        same effect is added to the forward wave).
     """
     if not isinstance(batch, PulseBatch):
         raise IdentificationError(f"identify needs a PulseBatch, got {type(batch).__name__}")
@@ -211,15 +216,17 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
     extra = {}
     if cal is not None:
         extra["calibration"] = cal
+    current, beam_h = _beam_inputs(batch, probe, cavity)
     if method in ("physics", "inverse", "greybox"):
-        fit = physics_fit(probe, forward, ts, window=window)
+        fit = physics_fit(probe, forward, ts, window=window, beam=current, beam_gain=beam_h)
         w12, dw, gain = fit["half_bandwidth"], fit["detuning"], fit["drive_gain"]
         if method == "greybox":
             w12, dw, gain = _greybox(probe, forward, ts, w12, dw, gain, ok, start, decimation)
         if method == "inverse":
             g = gain if drive_gain is None else _broadcast_gain(drive_gain, status.shape)
             (w12, dw, w12_late, dw_late), traces = inverse_summary(probe, forward, ts, g, start, stop,
-                                                                    window=window, keep_traces=keep_traces)
+                                                                    window=window, keep_traces=keep_traces,
+                                                                    beam=current, beam_gain=beam_h)
             extra["half_bandwidth_late"], extra["detuning_late"] = w12_late, dw_late
             if keep_traces:
                 extra["half_bandwidth_trace"], extra["detuning_trace"] = traces
@@ -234,6 +241,8 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
             fit_simulation = fit_prediction.copy()
         eigenvalues = _pair(w12, dw)
     else:
+        if current is not None:
+            forward = _beam_free_forward(probe, forward, ts, window, current, beam_h)
         eigenvalues, w12, dw, fit_prediction, fit_simulation, model = _subspace(
             probe, forward, ts, start, ok, decimation, block_rows, order, fits)
         gain = np.full(status.shape, np.nan + 0j)
@@ -248,6 +257,29 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
     return Identification(method=method, eigenvalues=eigenvalues, half_bandwidth=w12, detuning=dw,
                           fit_prediction=fit_prediction, fit_simulation=fit_simulation, status=status,
                           drive_gain=np.asarray(gain), extra=extra)
+
+
+def _beam_inputs(batch, probe, cavity):
+    """Beam current per cavity (mA) and each cavity-pulse's beam gain, or (None, None)."""
+    if not batch.has_beam:
+        return None, None
+    from ..cavity import TESLA
+    from .physics import beam_constant, beam_gain
+
+    cavity = TESLA if cavity is None else cavity
+    current = np.broadcast_to(batch.beam_current[:, None, :], batch.shape)
+    return current, beam_gain(probe, current, beam_constant(batch.f0_hz, cavity.r_over_q, cavity.active_length))
+
+
+def _beam_free_forward(probe, forward, ts, window, current, beam_h):
+    """The forward wave that drives the field as forward and beam together do: with
+    ``dV/dt = lambda V + g F - h I``, ``F - (h / g) I`` (``g`` from the pulse's physics fit).
+    The subspace model keeps its two inputs, block rows and decimation with and without beam,
+    so its eigenvalues stay comparable with a reference learnt without beam."""
+    g = physics_fit(probe, forward, ts, window=window, beam=current, beam_gain=beam_h)["drive_gain"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(np.isfinite(beam_h) & (np.abs(g) > 0), beam_h / g, 0.0)
+    return forward - ratio[..., None] * current
 
 
 def _broadcast_gain(drive_gain, shape):
@@ -272,7 +304,7 @@ def _decimate(x, q, start):
     return out.reshape(x.shape[:-1] + (n_blocks,)), s0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _block_means_runs(x, start, q, n_blocks, out, n_runs):
     if n_runs == 1:  # no thread launch
         _block_means(0, x.shape[0], x, start, q, n_blocks, out)
@@ -282,7 +314,7 @@ def _block_means_runs(x, start, q, n_blocks, out, n_runs):
         _block_means(lo, hi, x, start, q, n_blocks, out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _block_means(lo, hi, x, start, q, n_blocks, out):
     inv = 1.0 / q
     q4 = q // 4 * 4
@@ -359,7 +391,7 @@ def _subspace(probe, forward, ts, start, ok, decimation, block_rows, order, fits
     return eig, w12, dw, fit_p, fit_s, model
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _order2_poles(A, C, sample_time):
     """For 2 x 2 ``A`` and ``C`` (batch, 2, 2): the continuous poles ``log(z) / Ts`` with
     ``lambda_1`` the one of larger imaginary part (as ``StateSpaceModel.eigenvalues`` orders

@@ -44,7 +44,47 @@ from .._threads import run_bounds, runs
 from ._energy_fit import _fit_kernel
 from ._inverse_trace import PEAK_STRIDE, trace_row, trace_scratch
 
-__all__ = ["physics_fit", "inverse_traces", "default_window"]
+__all__ = ["physics_fit", "inverse_traces", "default_window", "beam_gain", "beam_constant"]
+
+
+def beam_constant(f0_hz=1.3e9, r_over_q=1036.0, active_length=1.038) -> float:
+    """``k_b = w0 (R/Q) / (2 L)``: the beam's term of the cavity equation per unit current,
+    (MV/m)/s per mA (R/Q in linac convention, ohm; L the active length, m; 4,076 for TESLA).
+
+    With ``dV/dt = (-w12 + j dw) V + 2 w12ext F - k_b I e^(j phi)`` (V in MV/m, I in mA), the
+    beam takes ``V I`` of power on crest, and its steady field on resonance is ``(R/Q) Q_L I / L``.
+    """
+    return 2.0 * np.pi * float(f0_hz) * float(r_over_q) / (2.0 * float(active_length)) * 1e-9
+
+
+def beam_gain(probe, beam, constant):
+    """``h = k_b u`` of every waveform, ``u`` the unit phasor of its field while the beam passes
+    (the beam is on crest: its term points along the field the regulation holds). ``probe``
+    (..., n) complex, ``beam`` broadcastable to it (mA); NaN where there is no beam."""
+    probe = np.asarray(probe)
+    beam = np.broadcast_to(np.asarray(beam, float), probe.shape)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        weighted = np.sum(np.nan_to_num(probe) * beam, axis=-1)
+        return constant * weighted / np.abs(weighted)
+
+
+def _beam_arrays(beam, gain, shape, n):
+    """Flattened beam current (batch, n) float and gain (batch,) complex for the kernels, or
+    the placeholders of a pulse without beam; and whether there is beam."""
+    if beam is None:
+        return np.zeros((1, 1)), np.zeros(1, np.complex128), False
+    try:
+        flat = np.ascontiguousarray(np.broadcast_to(np.asarray(beam, float), shape + (n,)).reshape(-1, n))
+    except ValueError:
+        raise IdentificationError(f"beam current shaped {np.shape(beam)} does not broadcast to the waveforms' "
+                                  f"{shape + (n,)}") from None
+    if not np.all(np.isfinite(flat)):
+        raise IdentificationError("the beam current holds non-finite samples")
+    if gain is None:
+        raise IdentificationError("a beam current needs its gain (beam_gain: k_b times the field's phasor)")
+    g = _per_waveform(gain, shape, "beam_gain", np.complex128)
+    g = np.where(np.isfinite(g), g, 0.0)  # no beam on that pulse: no term
+    return flat, np.ascontiguousarray(g), bool(np.any(flat != 0) and np.any(g != 0))
 
 
 def default_window(sample_rate_hz: float) -> int:
@@ -58,7 +98,8 @@ def default_window(sample_rate_hz: float) -> int:
     return max(4, 2 * int(round(16e-6 * sample_rate_hz)))
 
 
-def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, stride=None):
+def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, stride=None, beam=None,
+                beam_gain=None):
     """Half bandwidth, detuning and drive gain of every pulse (see module notes).
 
     Parameters
@@ -74,6 +115,11 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
     stride : int, optional
         Use every ``stride``-th window (default ``window // 8``): neighbouring windows
         share almost all their samples, so this costs little precision and saves time.
+    beam : array_like, optional
+        Beam current, mA, broadcastable to the waveforms: a known input of the cavity
+        equation ``dV/dt = lambda V + g F - h I``.
+    beam_gain : array_like of complex, optional
+        ``h`` per waveform (:func:`beam_gain`); needed with ``beam``.
 
     Returns
     -------
@@ -82,7 +128,8 @@ def physics_fit(probe, forward, sample_time, *, window=None, threshold=0.05, str
     """
     p, f, sample_time, window, shape = _waveforms(probe, forward, sample_time, window)
     stride = max(1, window // 8) if stride is None else max(1, int(stride))
-    raw = _fit_kernel(p, f, sample_time, window, float(threshold), stride, runs(p.shape[0]))
+    b, h, has_beam = _beam_arrays(beam, beam_gain, shape, p.shape[1])
+    raw = _fit_kernel(p, f, sample_time, window, float(threshold), stride, runs(p.shape[0]), b, h, has_beam)
     # the trapezoidal pole is (2/Ts) tanh(lambda Ts / 2): exact for constant coefficients
     with np.errstate(invalid="ignore"):
         lam = np.arctanh((-raw[:, 0] + 1j * raw[:, 3]) * (0.5 * sample_time)) * (2.0 / sample_time)
@@ -129,39 +176,42 @@ def _per_waveform(value, shape, name, dtype):
                                   f"{shape}") from None
 
 
-@njit(cache=True, parallel=True)
-def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw, n_runs):
+@njit(cache=True, nogil=True, parallel=True)
+def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw, n_runs, beam, beam_gain, has_beam):
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, probe.shape[0])
         blk, grid = trace_scratch(probe.shape[1], window)
         for b in range(lo, hi):
-            trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1, blk, grid)
+            i = b if has_beam else 0
+            trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1, blk, grid,
+                      beam[i], beam_gain[i], has_beam)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _inverse_summary_kernel(probe, forward, sample_time, window, threshold, gain, start, stop, w12, dw, out,
-                            n_runs):
+                            n_runs, beam, beam_gain, has_beam):
     """Traces into ``w12``/``dw`` (one row per waveform; with a single row given, a scratch
     row per thread instead), and the ``|V|^2``-weighted means over ``[start, stop)`` and over
     its last quarter into ``out``."""
     keep = w12.shape[0] == probe.shape[0]
     if n_runs == 1:  # no thread launch
         _inverse_summary_run(0, probe.shape[0], probe, forward, sample_time, window, threshold, gain, start, stop,
-                             w12, dw, out, keep)
+                             w12, dw, out, keep, beam, beam_gain, has_beam)
         return
     for run in prange(n_runs):
         lo, hi = run_bounds(run, n_runs, probe.shape[0])
         if keep:
             _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop,
-                                 w12, dw, out, True)
+                                 w12, dw, out, True, beam, beam_gain, has_beam)
         else:
             _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop,
-                                 np.empty((1, probe.shape[1])), np.empty((1, probe.shape[1])), out, False)
+                                 np.empty((1, probe.shape[1])), np.empty((1, probe.shape[1])), out, False,
+                                 beam, beam_gain, has_beam)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop, w12, dw, out,
-                         keep):
+                         keep, beam, beam_gain, has_beam):
     blk, grid = trace_scratch(probe.shape[1], window)
     half = window // 2
     # the means take every PEAK_STRIDE-th trace sample (the trace is correlated over the
@@ -171,7 +221,9 @@ def _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold,
         row = b if keep else 0
         w12[row, :] = np.nan
         dw[row, :] = np.nan
-        trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[row], dw[row], stride, blk, grid)
+        i = b if has_beam else 0
+        trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[row], dw[row], stride, blk, grid,
+                  beam[i], beam_gain[i], has_beam)
         s_w = s_x = s_y = l_w = l_x = l_y = 0.0
         begin, end = start[b], stop[b]
         first = half + ((max(begin, half) - half + PEAK_STRIDE - 1) // PEAK_STRIDE) * PEAK_STRIDE
@@ -195,7 +247,7 @@ def _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold,
 
 
 def inverse_summary(probe, forward, sample_time, drive_gain, start, stop, *, window=None, threshold=0.05,
-                    keep_traces=False):
+                    keep_traces=False, beam=None, beam_gain=None):
     """Pulse-level values of the inverse traces: ``|V|^2``-weighted means of ``w12(t)``, ``dw(t)``
     over the RF pulse ``[start, stop)`` and over its last quarter (the noise of the trace
     scales as ``1/|V|``, so this is the minimum-variance average), in one compiled pass. The
@@ -213,14 +265,16 @@ def inverse_summary(probe, forward, sample_time, drive_gain, start, stop, *, win
     w12 = np.empty((rows, n))
     dw = np.empty((rows, n))
     out = np.empty((p.shape[0], 4))
+    b, h, has_beam = _beam_arrays(beam, beam_gain, shape, n)
     _inverse_summary_kernel(p, f, sample_time, window, float(threshold), gain, np.clip(start, 0, n),
-                            np.clip(stop, 0, n), w12, dw, out, runs(p.shape[0]))
+                            np.clip(stop, 0, n), w12, dw, out, runs(p.shape[0]), b, h, has_beam)
     values = tuple(out[:, i].reshape(shape) for i in range(4))
     traces = (w12.reshape(shape + (n,)), dw.reshape(shape + (n,))) if keep_traces else None
     return values, traces
 
 
-def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, threshold=0.05):
+def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, threshold=0.05, beam=None,
+                   beam_gain=None):
     """Intra-pulse half bandwidth ``w12(t)`` and detuning ``dw(t)`` (rad/s), shape (..., n_samples).
 
     ``drive_gain`` (complex, broadcastable to probe.shape[:-1]) is ``g`` of the cavity
@@ -231,5 +285,6 @@ def inverse_traces(probe, forward, sample_time, drive_gain, *, window=None, thre
     gain = _per_waveform(drive_gain, shape, "drive_gain", np.complex128)
     w12 = np.full(p.shape, np.nan)
     dw = np.full(p.shape, np.nan)
-    _inverse_kernel(p, f, sample_time, window, float(threshold), gain, w12, dw, runs(p.shape[0]))
+    b, h, has_beam = _beam_arrays(beam, beam_gain, shape, p.shape[1])
+    _inverse_kernel(p, f, sample_time, window, float(threshold), gain, w12, dw, runs(p.shape[0]), b, h, has_beam)
     return w12.reshape(shape + p.shape[1:]), dw.reshape(shape + p.shape[1:])

@@ -22,7 +22,7 @@ __all__ = ["pulse_status", "scan_pulses", "STATUS_OK", "STATUS_NO_RF", "STATUS_I
 STATUS_OK, STATUS_NO_RF, STATUS_INVALID = "ok", "no-rf", "invalid"
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _max_bits(x):
     """Largest of the non-negative finite float64 ``x`` through their bit patterns, which order
     alike: compiled integer max reductions vectorise, float ones do not."""
@@ -35,7 +35,7 @@ def _max_bits(x):
     return out.view(np.float64)[0]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _part_extremes(bits, n, flip, shift):
     """Keys of the max and min of the even and odd entries of ``bits`` (an integer view of
     interleaved floats): the bit pattern, all but the sign bit flipped for negative numbers,
@@ -54,7 +54,7 @@ def _part_extremes(bits, n, flip, shift):
     return hr, lr, hi, li
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _from_key(key, wide):
     """The float of a key of :func:`_part_extremes` (float64 if ``wide``, else float32)."""
     if wide:
@@ -66,7 +66,7 @@ def _from_key(key, wide):
     return np.float64(small.view(np.float32)[0])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _extremes(probe, power_f, scratch, n):
     """max |V|^2, max |F|^2, extremes of Re V and Im V, max |d|F|^2| (finite data only)."""
     wide = probe.itemsize == 16
@@ -87,7 +87,7 @@ def _extremes(probe, power_f, scratch, n):
             _from_key(keys[3], wide), rise)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _longest_run(x, value, clip_run):
     """Does ``value`` occur ``clip_run`` times in a row in ``x``? (only called when it occurs
     that often at all, which noisy data almost never do)."""
@@ -99,7 +99,7 @@ def _longest_run(x, value, clip_run):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _clipped(probe, hi_re, lo_re, hi_im, lo_im, clip_run):
     n = probe.shape[0]
     c0 = c1 = c2 = c3 = 0
@@ -117,7 +117,7 @@ def _clipped(probe, hi_re, lo_re, hi_im, lo_im, clip_run):
     return False
 
 
-@njit(cache=True, fastmath={"reassoc", "contract"}, parallel=True)
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"}, parallel=True)
 def _scan(probe, forward, clip_run, n_runs):
     batch, n = probe.shape
     finite = np.ones(batch, np.bool_)
@@ -137,7 +137,7 @@ def _scan(probe, forward, clip_run, n_runs):
     return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
 
 
-@njit(cache=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def _scan_run(lo, hi, probe, forward, clip_run, power_f, scratch, finite, clipped, peak_v, peak_f, start, stop):
     n = probe.shape[1]
     for b in range(lo, hi):

@@ -19,7 +19,7 @@ from ..errors import IdentificationError
 __all__ = ["regress_input_matrices", "estimate_initial_state"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _normal_equations(A, C, u, y, with_bd):
     batch, n = A.shape[0], A.shape[1]
     l, m, n_samples = C.shape[1], u.shape[1], u.shape[2]

@@ -64,7 +64,7 @@ def kalman_gain(A, C, Q, R, S, max_iterations: int = 60, tolerance: float = 1e-1
     return (K.reshape(batch + (n, l)), P.reshape(batch + (n, n)), innovation.reshape(batch + (l, l)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _doubling(A, C, Q, R, S, max_iterations, tolerance, K, P, innovation):
     """The doubling iteration per entry, compiled: the matrices have a few rows, where a
     numpy or BLAS call costs more than its arithmetic."""

@@ -1,0 +1,141 @@
+"""The service soak: socc ioc -> socc serve --mode control on loopback, 32 cavities at 10 Hz.
+
+Run: python benchmarks/bench_service.py [--minutes 10] [--cavities 32]      (minutes + ~1)
+
+Two processes, as on a real machine: the simulated station (``socc ioc``, with --write-config
+for the tested limits and --truth for the evaluation) and the service (``socc serve --mode
+control``). This process watches the service's PVs (LATENCY, MISSED, STATE) as an operator
+display would, samples the service's CPU and memory (psutil), and at the end stops both with
+SIGTERM and scores the SOCC result from the truth file: every cavity's mean flattop field over
+the last 2 minutes against its true limit, and the hard quenches.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from _report import write_section
+
+PREFIX = "BENCH:A1:"
+
+
+def _port(kind=socket.SOCK_STREAM):
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _environment(server_port, broadcast):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("EPICS_")}
+    env.update({"EPICS_PVA_ADDR_LIST": "127.0.0.1", "EPICS_PVA_AUTO_ADDR_LIST": "NO",
+                "EPICS_PVA_BROADCAST_PORT": str(broadcast), "EPICS_PVAS_BROADCAST_PORT": str(broadcast),
+                "EPICS_PVAS_INTF_ADDR_LIST": "127.0.0.1", "EPICS_PVAS_SERVER_PORT": str(server_port),
+                "EPICS_PVAS_BEACON_ADDR_LIST": "127.0.0.1", "EPICS_PVAS_AUTO_BEACON_ADDR_LIST": "NO"})
+    return env
+
+
+def main(argv=None):
+    import psutil
+    from p4p.client.thread import Context
+
+    from socc.io.truth_file import read_truth_file
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--minutes", type=float, default=10.0)
+    parser.add_argument("--cavities", type=int, default=32)
+    parser.add_argument("--seed", type=int, default=8401)
+    args = parser.parse_args(argv)
+    work = Path(tempfile.mkdtemp(prefix="socc-bench-service-"))
+    broadcast = _port(socket.SOCK_DGRAM)
+    ioc_env, serve_env = _environment(_port(), broadcast), _environment(_port(), broadcast)
+    config, truth = work / "station.toml", work / "truth.h5"
+    ioc = subprocess.Popen([sys.executable, "-m", "socc.cli", "ioc", "--prefix", PREFIX, "--cavities",
+                            str(args.cavities), "--seed", str(args.seed), "--write-config", str(config),
+                            "--truth", str(truth)], env=ioc_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    while not config.exists():
+        time.sleep(0.1)
+    serve = subprocess.Popen([sys.executable, "-m", "socc.cli", "serve", "--prefix", PREFIX, "--config", str(config),
+                              "--mode", "control", "--audit", str(work / "audit.jsonl")] + ([] if os.environ.get("NOARCHIVE") else ["--archive", str(work / "archive")]),
+                             env=serve_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    service = psutil.Process(serve.pid)
+    latencies, state = [], {"value": "starting", "missed": 0}
+    client_env = _environment(_port(), broadcast)
+    with Context("pva", conf={k: v for k, v in client_env.items() if k.startswith("EPICS_PVA_")}, useenv=False) as ctx:
+        def on_latency(value):
+            if getattr(value, "raw", None) is not None and state["value"] == "running":
+                latencies.append((time.monotonic(), float(value)))
+
+        def on_state(value):
+            if getattr(value, "raw", None) is not None:
+                state["value"] = str(value)
+
+        def on_missed(value):
+            if getattr(value, "raw", None) is not None:
+                state["missed"] = int(value)
+
+        subscriptions = [ctx.monitor(PREFIX + "SOCC:LATENCY", on_latency), ctx.monitor(PREFIX + "SOCC:STATE", on_state),
+                         ctx.monitor(PREFIX + "SOCC:MISSED", on_missed)]
+        started = time.monotonic()
+        while state["value"] != "running":
+            if serve.poll() is not None:
+                raise RuntimeError(serve.stderr.read().decode())
+            time.sleep(0.2)
+        ready = time.monotonic() - started
+        memory_start = service.memory_info().rss
+        cpu_start = sum(service.cpu_times()[:2])
+        wall_start = time.monotonic()
+        missed_start = state["missed"]
+        samples = []
+        while time.monotonic() - wall_start < args.minutes * 60:
+            time.sleep(5)
+            samples.append(service.memory_info().rss)
+        cpu = (sum(service.cpu_times()[:2]) - cpu_start) / (time.monotonic() - wall_start)
+        memory_end = service.memory_info().rss
+        missed = state["missed"] - missed_start
+        for s in subscriptions:
+            s.close()
+    serve.send_signal(signal.SIGTERM)
+    serve.wait(60)
+    ioc.send_signal(signal.SIGTERM)
+    ioc.wait(60)
+    pulse_id, _, setpoint, labels, field = read_truth_file(truth, field=True)
+    tail = slice(len(pulse_id) - 1200, len(pulse_id))
+    ratio = field[tail].mean(axis=0) / labels.quench_limit
+    hard = int((labels.label == 3).sum())
+    when = np.array([t for t, _ in latencies])
+    latency = np.array([v for _, v in latencies])
+    first = when[0] if len(when) else 0.0
+    settled = latency[when >= first + 10.0]  # after the reference fit (one-off, at the end of learning)
+    transition = latency[when < first + 10.0]
+    if os.environ.get("SOCC_BENCH_DUMP"):
+        np.save(os.environ["SOCC_BENCH_DUMP"], np.stack([when - first, latency]))
+    lines = ["## Service soak (`benchmarks/bench_service.py`)", "",
+             f"`socc ioc` ({args.cavities} cavities, 10 Hz) and `socc serve --mode control --archive` as two processes "
+             f"on loopback for {args.minutes:g} minutes ({len(latency):,} decided pulses after the {ready:.1f} s start-up, "
+             "kernels cached); this process watched the service's PVs.", "",
+             "| figure | value | target |", "| --- | ---: | ---: |",
+             f"| missed pulses (`MISSED` over the run) | {missed} | 0 |",
+             f"| latency p50 (`LATENCY`: last waveform in -> decisions out) | {np.percentile(settled, 50):.2f} ms | |",
+             f"| latency p99 | {np.percentile(settled, 99):.2f} ms | < 20 ms |",
+             f"| latency max | {settled.max():.2f} ms | |",
+             f"| latency max in the 10 s after learning (the reference fit) | {transition.max():.0f} ms | |",
+             f"| CPU of the service (cores, user + system) | {cpu:.2f} | one core |",
+             f"| memory of the service at start / end | {memory_start / 1e6:.0f} / {memory_end / 1e6:.0f} MB "
+             f"(largest {max(samples) / 1e6:.0f}) | flat |",
+             f"| every cavity's mean field over the last 2 minutes / its true limit | {ratio.min():.1%} .. {ratio.max():.1%} "
+             "| >= 97 % |",
+             f"| hard quenches | {hard} | 0 |"]
+    write_section("bench_service", "\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
