@@ -136,3 +136,41 @@ def test_detect_refuses_options_that_do_not_apply(tmp_path, capsys):
     assert "--threshold applies" in capsys.readouterr().err
     assert main(["evaluate", str(archive), "--methods", "physics:rule"]) == 2
     assert "does not apply" in capsys.readouterr().err
+
+
+def test_beam_archives_and_the_false_alarms_by_cause(tmp_path, capsys):
+    recorded, blind = tmp_path / "beam.h5", tmp_path / "blind.h5"
+    assert main(["simulate", "--scenario", "beam", "--cavities", "3", "--pulses", "240", "--seed", "5",
+                 "-o", str(recorded)]) == 0
+    assert main(["simulate", "--scenario", "beam", "--cavities", "3", "--pulses", "240", "--seed", "5",
+                 "--no-beam-current", "-o", str(blind)]) == 0
+    capsys.readouterr()
+    assert main(["info", str(recorded)]) == 0
+    assert "current recorded: beam on" in capsys.readouterr().out
+    assert main(["info", str(blind)]) == 0
+    assert "no beam current recorded" in capsys.readouterr().out
+    assert main(["evaluate", str(recorded), "--methods", "physics,loaded-q"]) == 0
+    out = capsys.readouterr().out
+    assert "false alarms by cause" in out and "| physics | 0 / " in out
+    assert main(["evaluate", str(blind), "--methods", "physics"]) == 0
+    captured = capsys.readouterr()
+    assert "socc: warning:" in captured.err and "no beam current is given" in captured.err
+    assert "Traceback" not in captured.err and "warnings.warn" not in captured.err
+    row = next(line for line in captured.out.splitlines() if line.startswith("| physics |"))
+    cells = [cell.strip() for cell in row.strip(" |").split("|")]
+    assert cells[1].startswith("0 / ") and int(cells[-1]) > 0   # no alarm; the beam-loaded pulses not judged
+
+
+def test_the_day_scenario_logs_its_coupler_move(tmp_path, capsys):
+    path = tmp_path / "day.h5"
+    assert main(["simulate", "--scenario", "day", "--cavities", "3", "--pulses", "1000", "-o", str(path)]) == 0
+    assert "1 operator events" in capsys.readouterr().out
+    from socc.io import open_archive
+
+    with open_archive(path) as archive:
+        (pulse_id, cavity, kind), = archive.events()
+        truth = archive.truth()
+    assert kind == "qext-move" and pulse_id == 320
+    c = archive.info.cavities.index(cavity)
+    assert truth.external_q[pulse_id + 5, c] / truth.external_q[pulse_id - 1, c] > 1.04
+    assert truth.beam_ma.max() > 0 and (truth.label >= 2).any()      # beam, and its quenches

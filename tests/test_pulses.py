@@ -95,3 +95,19 @@ def test_select_and_concatenate_round_trip():
     assert np.array_equal(joined.setpoint, batch.setpoint)
     one = batch.select(3, [0, 2])
     assert one.shape == (1, 2, 10) and one.cavities == ("a", "c") and one.pulse_id.tolist() == [6]
+
+
+def test_beam_current_is_checked_selected_and_concatenated():
+    probe = np.ones((3, 2, 10), complex)
+    beam = np.zeros((3, 10))
+    beam[1, 3:7] = 4.5
+    batch = PulseBatch(probe / 2, probe, 1e6, beam_current=beam)
+    assert batch.has_beam and batch.beam_current.dtype == np.float64
+    assert not batch.select([0, 2]).has_beam and batch.select([1]).beam_current[0, 4] == 4.5
+    joined = concatenate([batch, PulseBatch(probe / 2, probe, 1e6, pulse_id=[3, 4, 5])])
+    assert joined.beam_current.shape == (6, 10) and not joined.beam_current[3:].any()  # no beam: zero current
+    assert batch.replace(beam_current=None).beam_current is None
+    for bad, text in ((np.zeros((3, 9)), "beam_current has shape"), (np.full((3, 10), -1.0), ">= 0 mA"),
+                      (np.full((3, 10), np.nan), "finite"), (np.full((3, 10), "x"), "numbers")):
+        with pytest.raises(ValueError, match=text):
+            PulseBatch(probe / 2, probe, 1e6, beam_current=bad)

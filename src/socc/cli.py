@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -92,7 +93,10 @@ def _simulate_chunks(args, progress=None):
     config, scenario = make_scenario(args.scenario, args.cavities, rng,
                                      timing=PulseTiming(sample_rate_hz=args.sample_rate))
     station = Station(config, rng)
-    return config, simulate(scenario, station, args.pulses, chunk=16)
+    chunks = simulate(scenario, station, args.pulses, chunk=16)
+    if getattr(args, "no_beam_current", False):  # a station whose beam current is not recorded
+        chunks = ((batch.replace(beam_current=None), truth) for batch, truth in chunks)
+    return config, scenario, chunks
 
 
 def cmd_simulate(args) -> int:
@@ -100,9 +104,12 @@ def cmd_simulate(args) -> int:
 
     output = check_output(args.output, overwrite=args.overwrite, what="archive")
     with _progress(args.pulses, "simulate") as bar:
-        config, chunks = _simulate_chunks(args)
-        n = record(chunks, output, overwrite=args.overwrite, progress=bar.update)
-    print(f"wrote {n} pulses x {config.n_cavities} cavities ({args.scenario}, seed {args.seed}) to {output}")
+        config, scenario, chunks = _simulate_chunks(args)
+        events = None if args.no_events else (
+            lambda: [(index, config.names[c], kind) for index, c, kind in scenario.events])
+        n = record(chunks, output, overwrite=args.overwrite, progress=bar.update, events=events)
+    extra = f", {len(scenario.events)} operator events" if scenario.events and not args.no_events else ""
+    print(f"wrote {n} pulses x {config.n_cavities} cavities ({args.scenario}, seed {args.seed}{extra}) to {output}")
     return EXIT_OK
 
 
@@ -118,6 +125,18 @@ def cmd_info(args) -> int:
               f"({info.n_samples / info.sample_rate_hz * 1e6:.0f} us), {info.dtype}")
         print(f"  RF          {info.f0_hz / 1e9:g} GHz" + (f", station {info.station}" if info.station else ""))
         print(f"  reflected   {'yes' if info.has_reflected else 'no'};  set point {'yes' if info.has_setpoint else 'no'}")
+        if info.has_beam:
+            current = archive.file["beam_current"]
+            peaks = np.concatenate([np.max(current[i:min(i + 256, info.n_pulses)], axis=1)
+                                    for i in range(0, info.n_pulses, 256)] or [np.zeros(0)])
+            print(f"  beam        current recorded: beam on {int(np.count_nonzero(peaks > 0))} of {info.n_pulses} "
+                  f"pulses, up to {float(peaks.max(initial=0.0)):.2f} mA")
+        else:
+            print("  beam        no beam current recorded (no beam, or not recorded)")
+        events = archive.events()
+        if events:
+            kinds = sorted({kind for _, _, kind in events})
+            print(f"  events      {len(events)} operator events ({', '.join(kinds)})")
         if info.state == "writing":
             print(f"  state       NOT CLOSED CLEANLY: its writer was killed (or is still writing); the "
                   f"{info.n_pulses} pulses committed before that are readable")
@@ -208,7 +227,7 @@ def cmd_detect(args) -> int:
 def cmd_evaluate(args) -> int:
     from .io import archive_info, open_archive
     from .pipelines import evaluate_archive
-    from .report.evaluation import score_table, write_evaluation_report
+    from .report.evaluation import cause_table, score_table, write_evaluation_report
 
     specs = [s.strip() for s in args.methods.split(",") if s.strip()]
     from .pipelines import parse_method
@@ -224,10 +243,14 @@ def cmd_evaluate(args) -> int:
     scored = max(info.n_pulses - args.reference_pulses, 0) * len(specs)
     with _progress(scored, "evaluate") as bar:
         evaluation = evaluate_archive(args.archive, specs, reference_pulses=args.reference_pulses,
-                                      progress=bar.update, follow=not args.no_follow)
+                                      progress=bar.update, follow=not args.no_follow,
+                                      use_events=not args.no_events)
     print(f"{info.path}: {info.n_pulses} pulses x {info.n_cavities} cavities; the first "
           f"{args.reference_pulses} are the reference")
     print(score_table(evaluation))
+    by_cause = cause_table(evaluation)
+    if by_cause:
+        print(by_cause)
     if args.report:
         with open_archive(args.archive) as archive:
             written = write_evaluation_report(archive, evaluation, args.report)
@@ -291,7 +314,8 @@ def cmd_ioc(args) -> int:
         print(f"socc ioc: served {ioc.served} pulses")
         return EXIT_OK
     ioc = SimulatedIOC(args.prefix, args.cavities, args.seed, scenario=args.scenario, rate=args.rate,
-                       pulses=args.pulses, truth=args.truth, hard_max=args.hard_max)
+                       pulses=args.pulses, truth=args.truth, hard_max=args.hard_max,
+                       beam_pv=False if args.no_beam_pv else None)
     if args.write_config:
         ioc.write_config(args.write_config)
         print(f"wrote the station configuration for socc serve to {args.write_config}")
@@ -352,6 +376,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="random seed (results reproducible by seed)")
     sim.add_argument("--scenario", choices=sorted(SCENARIOS), default="nominal")
     sim.add_argument("--sample-rate", type=_sample_rate, default=1e6, help="Hz (1e6 DAQ, 9.03e6 controller)")
+    sim.add_argument("--no-beam-current", action="store_true",
+                     help="do not record the beam current (a station with beam whose current is not archived)")
+    sim.add_argument("--no-events", action="store_true",
+                     help="do not record the operator events (coupler moves) in /events")
     sim.add_argument("-o", "--output", required=True, help="archive to write (.h5)")
     sim.add_argument("--overwrite", action="store_true", help="replace an existing file")
     sim.set_defaults(func=cmd_simulate)
@@ -385,6 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
                           help="comma-separated METHOD[:EVALUATOR]")
     evaluate.add_argument("--reference-pulses", type=_positive_int, default=50)
     evaluate.add_argument("--no-follow", action="store_true", help="judge every pulse against the first reference")
+    evaluate.add_argument("--no-events", action="store_true",
+                          help="ignore the archive's operator events (coupler moves): do not re-learn after them")
     evaluate.add_argument("--report", default=None, help="folder for the figures and summary")
     evaluate.set_defaults(func=cmd_evaluate)
 
@@ -420,6 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write a station configuration (TOML) for socc serve: names, tested limits, hard maxima")
     ioc.add_argument("--replay", default=None, metavar="ARCHIVE",
                      help="serve a recorded pulse archive instead of the simulator (its pulse ids and times)")
+    ioc.add_argument("--no-beam-pv", action="store_true",
+                     help="with beam (scenario beam, day), do not publish {P}BEAM:CURRENT (a station that does not)")
     ioc.add_argument("--hard-max", type=_positive_number, default=None,
                      help="the station's own set-point ceiling, MV/m (default 1.2 x the highest true limit)")
     ioc.set_defaults(func=cmd_ioc)
@@ -442,8 +474,19 @@ def _with_notes(text, error):
     return "; ".join([text, *getattr(error, "__notes__", ())])
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """socc's own warnings as one line of the command's output; others as Python shows them."""
+    from .errors import PhysicsWarning
+
+    if issubclass(category, PhysicsWarning):
+        print(f"socc: warning: {message}", file=sys.stderr)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
 def main(argv=None) -> int:
     """Entry point of the ``socc`` command; returns the exit code."""
+    warnings.showwarning = _show_warning
     try:
         with deferred():  # Ctrl-C and SIGTERM stop at the next safe point, alike
             args = build_parser().parse_args(argv)

@@ -13,6 +13,7 @@ import numpy as np
 
 from ._signals import check as check_interrupt
 from .detect import Detector, score_decisions
+from .detect.scoring import condition_of, false_alarm_causes
 from .io import DetectionWriter, open_archive, partial_output
 
 __all__ = ["detect_archive", "evaluate_archive", "parse_method", "DEFAULT_EVALUATION", "Evaluation"]
@@ -65,7 +66,8 @@ def detect_archive(path, output, *, method="physics", evaluator=None, reference_
         alarms = rows = 0
         statuses = {}
         with DetectionWriter(temporary, overwrite=True) as writer:
-            judge = detector.update if follow else detector.decide
+            events = archive.events()
+            judge = (lambda b: detector.update(b, events=events)) if follow else detector.decide
             for start in range(0, archive.info.n_pulses, chunk):
                 decisions = judge(archive.batch(start, start + chunk))
                 writer.append(decisions)
@@ -88,16 +90,20 @@ class Evaluation:
     score: dict = field(default_factory=dict)
     residuals: dict = field(default_factory=dict)
     detectors: dict = field(default_factory=dict)
+    causes: dict = field(default_factory=dict)
     label: np.ndarray | None = None
     quench_limit: np.ndarray | None = None
     first_scored: int = 0
 
 
 def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chunk=64, progress=None, rng=None,
-                     follow=True):
+                     follow=True, use_events=True):
     """Score each ``method:evaluator`` of ``specs`` on ``path`` (which must carry ``/truth``).
 
     The reference pulses are learned from and not scored (their status is ``reference``).
+    With ``follow``, the archive's operator events (``/events``, e.g. coupler moves) re-learn
+    the cavities they name, unless ``use_events`` is False. False alarms are also counted by
+    what the pulse went through (:func:`socc.detect.scoring.condition_of`).
     """
     result = Evaluation(first_scored=reference_pulses)
     with open_archive(path) as archive:
@@ -107,12 +113,14 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
         truth = archive.truth()
         result.label = truth.label[reference_pulses:]
         result.quench_limit = truth.quench_limit
+        cause = condition_of(truth, reference_pulses)
+        events = archive.events() if use_events else []
         rng = np.random.default_rng(0) if rng is None else rng
         for spec in specs:
             method, evaluator = parse_method(spec)
             detector = _fit(archive, method, evaluator, reference_pulses, rng)
             alarms, scores, statuses, r1, r2 = [], [], [], [], []
-            judge = detector.update if follow else detector.decide
+            judge = (lambda b: detector.update(b, events=events)) if follow else detector.decide
             for start in range(reference_pulses, archive.info.n_pulses, chunk):
                 decisions = judge(archive.batch(start, start + chunk))
                 alarms.append(decisions.alarm)
@@ -125,6 +133,7 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
                 check_interrupt()
             alarm, score, status = (np.concatenate(x) for x in (alarms, scores, statuses))
             result.scores[spec] = score_decisions(result.label, alarm, score, status)
+            result.causes[spec] = false_alarm_causes(result.label, alarm, cause, status)
             result.alarm[spec], result.score[spec] = alarm, score
             result.residuals[spec] = (np.concatenate(r1), np.concatenate(r2))
             result.detectors[spec] = detector

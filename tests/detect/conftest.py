@@ -21,3 +21,9 @@ def ramp():
 @pytest.fixture(scope="session")
 def faulty():
     return run("faults", 4, 300, seed=102)
+
+
+@pytest.fixture(scope="session")
+def beamy():
+    """A 4-cavity station with beam switched on, off and changed (0.5-5 mA) at random pulses."""
+    return run("beam", 4, 360, seed=103)

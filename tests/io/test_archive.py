@@ -198,3 +198,50 @@ def test_a_killed_writer_leaves_a_readable_file(tmp_path):
     # every pulse that is there is complete and in order
     assert np.array_equal(batch.pulse_id, np.arange(batch.n_pulses))
     assert np.array_equal(batch.probe[:, 0, -1].real, np.arange(batch.n_pulses))
+
+
+def test_beam_current_events_and_the_coupler_truth_round_trip(tmp_path, rng):
+    batch = _batch(rng, n_pulses=4, n_samples=20)
+    beam = np.zeros((4, 20))
+    beam[2:, 5:15] = 3.25
+    batch = batch.replace(beam_current=beam)
+    truth = _truth(rng, 4, 2)
+    truth = Truth(**{**truth.__dict__, "external_q": rng.uniform(4e6, 5e6, (4, 2)), "beam_ma": beam.max(axis=1)})
+    path = tmp_path / "beam.h5"
+    with ArchiveWriter(path, batch.cavities, 20, truth=True, quench_limit=truth.quench_limit, beam=True) as writer:
+        writer.append(batch, truth)
+        writer.add_events([(int(batch.pulse_id[2]), batch.cavities[1], "qext-move")])
+    with h5py.File(path) as f:   # the contract: float32 mA, (n_pulses, n_samples)
+        assert f["beam_current"].dtype == np.float32 and f["beam_current"].shape == (4, 20)
+    from socc.io import open_archive
+
+    with open_archive(path) as archive:
+        assert archive.info.has_beam and archive.info.has_events
+        back = archive.batch()
+        assert np.array_equal(back.beam_current, beam.astype(np.float32))
+        assert archive.events() == [(int(batch.pulse_id[2]), batch.cavities[1], "qext-move")]
+        again = archive.truth()
+        assert np.array_equal(again.external_q, truth.external_q) and np.array_equal(again.beam_ma, truth.beam_ma)
+
+
+def test_a_batch_with_beam_is_refused_by_an_archive_without_beam(tmp_path, rng):
+    batch = _batch(rng, n_samples=20)
+    batch = batch.replace(beam_current=np.ones((3, 20)))
+    with ArchiveWriter(tmp_path / "a.h5", batch.cavities, 20) as writer:
+        with pytest.raises(ValueError, match="without beam_current"):
+            writer.append(batch)
+
+
+def test_a_plain_h5py_archive_with_beam_current_is_read(tmp_path):
+    path = tmp_path / "outside.h5"
+    n, c, s = 3, 2, 12
+    with h5py.File(path, "w") as f:
+        f.attrs.update(format="socc-pulse-archive", version=1, sample_rate_hz=1e6, f0_hz=1.3e9,
+                       cavities=np.array(["A", "B"], dtype=h5py.string_dtype()))
+        for name in ("probe", "forward"):
+            f[name] = np.ones((n, c, s), np.complex64)
+        f["pulse_id"] = np.arange(n, dtype=np.int64)
+        f["timestamp"] = np.arange(n, dtype=np.float64)
+        f["beam_current"] = np.full((n, s), 2.0, np.float32)
+    batch, _ = read_archive(path)
+    assert batch.has_beam and batch.beam_current.shape == (n, s)

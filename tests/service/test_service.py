@@ -176,3 +176,46 @@ def test_replaying_an_archive_through_serve_decides_as_the_archive_tools(running
     assert np.array_equal(score[scored], expected.score)
     assert list(np.char.decode(status[scored].astype("S"))) == list(expected.status.ravel()) or np.array_equal(
         status[scored].astype(str), expected.status)
+
+
+@pytest.mark.parametrize("publish", [True, False])
+def test_beam_current_is_subscribed_recorded_and_an_unpublished_beam_is_said(running, until, tmp_path, publish):
+    """A station with beam: served with {P}BEAM:CURRENT, the decisions take it as a known input
+    and the recorder keeps it; without it, the beam-loaded pulses are marked invalid, not alarms."""
+    from socc.cli import main
+    from socc.io import open_archive
+
+    source = tmp_path / "beam.h5"
+    argv = ["simulate", "--cavities", "3", "--pulses", "130", "--seed", "21", "--scenario", "beam", "-o", str(source)]
+    assert main(argv + ([] if publish else ["--no-beam-current"])) == 0
+    replay = ReplayIOC(PREFIX, source, rate=40.0, isolate=True, paused=True)
+    recorded = tmp_path / "recorded"
+    with running(replay):
+        replay.started.wait(10)
+        config = service_config(replay, limits={}, detector={"reference_pulses": 20})
+        service = StationService(PREFIX, config, client_conf=replay.conf, isolate=True, archive=recorded)
+        with running(service):
+            service.ready.wait(120)
+            assert service.has_beam == publish
+            replay.resumed.set()
+            until(lambda: replay.served >= 130, timeout=60, what="the replay")
+            until(lambda: service.assembler.handed >= 129, timeout=10, what="every pulse decided")
+            unrecorded = service.engine.unrecorded_beam
+    with open_archive(source) as archive:
+        beam_ma = archive.truth().beam_ma
+        pulse_ids = archive.file["pulse_id"][()]
+    (file,) = sorted(recorded.glob("*.h5"))
+    with open_archive(file) as archive:
+        assert archive.info.has_beam == publish
+        ids = archive.file["pulse_id"][()]
+        alarm = archive.file["decisions"]["alarm"][()].astype(bool)
+        status = archive.file["decisions"]["status"][()].astype(str)
+        if publish:
+            assert_beam = archive.batch().beam_current.max(axis=1)
+            assert np.allclose(assert_beam, beam_ma[np.searchsorted(pulse_ids, ids)], atol=1e-6)
+    assert not alarm.any()
+    with_beam = beam_ma[np.searchsorted(pulse_ids, ids)] > 0
+    if publish:
+        assert unrecorded == 0 and np.all(status[with_beam] == "ok")
+    else:
+        assert unrecorded > 0 and (status[with_beam] == "invalid").any()

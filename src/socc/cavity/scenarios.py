@@ -17,8 +17,10 @@ mixed          quench ramps, faults, set-point changes of +/-20 %, tuner offsets
 beam           set points at 60-95 % of the limits; after 60 pulses without beam, beam
                switched on and off and its current changed (0.5-5 mA) at random pulses,
                95 % beam-loading compensation
-day            a day of operation compressed into the run (``day_pulses``, default
-               20,000): set-point changes, beam on/off and charge changes, coupler drift of
+couplers       quench ramps (as quench-ramp) through coupler heating drift of 1 %/h (the
+               clock 10x compressed) and logged 5 % Qext moves of random cavities
+day            a day of operation compressed into the run (its length, at least 1,000
+               pulses; 20,000 on a live ``socc ioc``): set-point changes, beam on/off and charge changes, coupler drift of
                1 %/h (the day's 24 h), a logged Qext move of 5 % on one cavity, microphonic
                bursts, two cavities ramped into a quench
 =============  ===========================================================================
@@ -71,6 +73,9 @@ class Scenario:
             timing = self.config.timing
             faults.append(random_fault(self.rng, self.config.n_cavities, timing.fill_time, timing.flattop_time))
         return self.setpoint.copy(), faults, True
+
+    def prepare(self, n_pulses: int) -> None:
+        """Told the length of the run before its first pulse (a compressed day fits itself to it)."""
 
     def beam(self, index: int) -> float:
         """Bunch-train current of pulse ``index``, mA (default: no beam)."""
@@ -175,6 +180,30 @@ class Beam(Scenario):
         return self.current
 
 
+class CouplerMoves(QuenchRamp):
+    """Quench ramps through coupler heating drift (1 %/h, the clock 10x compressed) and logged
+    5 % Qext moves of random cavities every ``move_every`` pulses on average."""
+
+    name = "couplers"
+
+    def __init__(self, config, rng, *, move_every=600, step=0.05, compression=10.0, **kwargs):
+        super().__init__(config, rng, **kwargs)
+        self.move_every = float(move_every)
+        self.step = float(step)
+        self.compression = float(compression)
+
+    def time_scale(self):
+        return self.compression
+
+    def moves(self, index, station):
+        if index < self.hold_pulses or self.rng.random() >= 1.0 / self.move_every:
+            return []
+        cavity = int(self.rng.integers(self.config.n_cavities))
+        factor = (1 + self.step) if self.rng.random() < 0.5 else 1 / (1 + self.step)
+        self.events.append((index, cavity, "qext-move"))
+        return [(cavity, float(station.couplers.target[cavity] * factor))]
+
+
 class Day(QuenchRamp):
     """A day of operation in ``day_pulses`` pulses (see the module table)."""
 
@@ -185,9 +214,6 @@ class Day(QuenchRamp):
         kwargs.setdefault("fraction", (0.75, 0.85))
         kwargs.setdefault("ramping_fraction", 0.0)
         super().__init__(config, rng, **kwargs)
-        self.day_pulses = int(day_pulses)
-        if self.day_pulses < 1000:
-            raise PulseValueError(f"day_pulses must be >= 1000, got {day_pulses}")
         n = config.n_cavities
         picks = rng.choice(n, min(n, 3), replace=False)
         self.quenching = picks[:2] if n >= 2 else picks[:1]
@@ -196,6 +222,13 @@ class Day(QuenchRamp):
         self.current = 0.0
         self.burst = np.zeros(n)
         self.phase_sign = rng.choice([-1.0, 1.0], n)
+        self.prepare(day_pulses)
+
+    def prepare(self, n_pulses):
+        """The day in ``n_pulses`` pulses (at least 1,000)."""
+        if n_pulses < 1000:
+            raise PulseValueError(f"a day scenario needs at least 1000 pulses, got {n_pulses}")
+        self.day_pulses = int(n_pulses)
         at = lambda fraction: int(fraction * self.day_pulses)
         self.schedule = {at(0.08): ("setpoint", 0.92), at(0.15): ("beam", 2.0), at(0.25): ("beam", 4.5),
                          at(0.32): ("qext", 1.05), at(0.40): ("beam", 0.0), at(0.42): ("beam", 3.0),
@@ -246,10 +279,11 @@ class Day(QuenchRamp):
         return 10.0 * self.phase_sign * np.sin(2 * np.pi * index / self.day_pulses)
 
 
-SCENARIOS = {cls.name: cls for cls in (Scenario, QuenchRamp, Faults, Mixed, Beam, Day)}
+SCENARIOS = {cls.name: cls for cls in (Scenario, QuenchRamp, Faults, Mixed, Beam, CouplerMoves, Day)}
 
 #: Station settings that go with a scenario (tuner offsets are wider in "mixed").
 _STATION_SETTINGS = {"mixed": {"tuner_offset_hz": 50.0},
+                     "couplers": {"couplers": CouplerParameters(drift_per_hour=0.01, drift_time=24 * 3600.0)},
                      "day": {"couplers": CouplerParameters(drift_per_hour=0.01, drift_time=24 * 3600.0)}}
 
 
@@ -304,6 +338,7 @@ def simulate(scenario: Scenario, station: Station, n_pulses: int, *, chunk: int 
         raise PulseValueError(f"n_pulses must be >= 0, got {n_pulses}")
     records = []
     beam = scenario.has_beam
+    scenario.prepare(n_pulses)
     for index in range(n_pulses):
         record = run_pulse(scenario, station, index)
         records.append(record)

@@ -42,7 +42,10 @@ def artificial_quench(batch: PulseBatch, stage: int, *, intrinsic_q=1e10, rng=No
     final_q, onset = STAGES[stage]
     ts = batch.sample_time
     w0 = 2 * np.pi * batch.f0_hz
-    fit = physics_fit(batch.probe, batch.forward, ts)
+    from .features import beam_inputs
+
+    current, beam_h = beam_inputs(batch)   # the beam, if recorded, drives the model too
+    fit = physics_fit(batch.probe, batch.forward, ts, beam=current, beam_gain=beam_h)
     w12 = np.nan_to_num(fit["half_bandwidth"], nan=2 * np.pi * 141)
     dw = np.nan_to_num(fit["detuning"])
     gain = np.nan_to_num(fit["drive_gain"], nan=2 * w0 / (2 * 4.6e6))
@@ -60,6 +63,8 @@ def artificial_quench(batch: PulseBatch, stage: int, *, intrinsic_q=1e10, rng=No
                       (intrinsic_q / final_q - 1) * np.exp(-(index - stop[..., None]) * ts / 200e-6))
     extra = 0.5 * w0 / intrinsic_q * np.where(index >= t_onset[..., None], growth, 0.0)
     drive = (batch.forward * gain[..., None]).astype(np.complex128)
+    if current is not None:
+        drive = drive - np.nan_to_num(beam_h)[..., None] * current
     flat = lambda a: np.ascontiguousarray(np.broadcast_to(a, batch.shape).reshape(-1, n))
     v0 = np.ascontiguousarray(batch.probe[..., 0].reshape(-1).astype(np.complex128))
     half = np.full(drive.size // n, 0.5)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Score", "score_decisions"]
+__all__ = ["Score", "score_decisions", "condition_of", "false_alarm_causes", "CAUSES"]
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,7 @@ class Score:
     incipient_alarmed: int = 0
     roc_auc: float = float("nan")
     events: list = field(default_factory=list)
+    unjudged: int = 0   # cavity-pulses with RF that the detector marked invalid (not judged)
 
     @property
     def median_lead(self) -> float:
@@ -48,6 +49,7 @@ class Score:
             "median lead (pulses)": f"{self.median_lead:.1f}",
             "incipient episodes alarmed": f"{self.incipient_alarmed} / {self.incipient_episodes}",
             "ROC-AUC": f"{self.roc_auc:.3f}",
+            "not judged": f"{self.unjudged}",
         }
 
 
@@ -102,4 +104,50 @@ def score_decisions(label, alarm, score=None, status=None) -> Score:
     return Score(nominal_pulses=int(nominal.sum()), false_alarms=int((alarm & nominal).sum()),
                  fault_pulses=int(faults.sum()), false_trips=int((alarm & faults).sum()),
                  quench_events=len(events), detected=detected, detected_early=early, leads=leads,
-                 incipient_episodes=incipient, incipient_alarmed=incipient_alarmed, roc_auc=auc, events=events)
+                 incipient_episodes=incipient, incipient_alarmed=incipient_alarmed, roc_auc=auc, events=events,
+                 unjudged=0 if status is None else int(((np.asarray(status) == "invalid") & (label != 4)).sum()))
+
+
+#: causes a false alarm is counted under (:func:`false_alarm_causes`), in this order
+CAUSES = ("beam transition", "beam on", "qext move", "qext drift", "none of these")
+
+
+def condition_of(truth, first=0, transition_pulses=3, move_pulses=50, drift=0.01):
+    """What each (pulse, cavity) of ``truth`` from pulse ``first`` on went through (a name of
+    :data:`CAUSES`), from the simulator's ``beam_ma`` and ``external_q`` (absent: none):
+
+    * ``beam transition``: the beam current changed within the last ``transition_pulses``
+      pulses (switched on or off, or a new charge);
+    * ``beam on``: beam, steady;
+    * ``qext move``: the cavity's Qext changed by more than 1 % within the last
+      ``move_pulses`` pulses (a motor move; a heating drift is slower, even compressed 10x);
+    * ``qext drift``: its Qext is more than ``drift`` (1 %) away from its value at ``first``
+      (the reference), slowly;
+    * ``none of these``.
+    Earlier causes in this list win."""
+    label = truth.label
+    n_pulses, n_cav = label.shape
+    cause = np.full((n_pulses, n_cav), CAUSES[-1], dtype=object)
+    if truth.external_q is not None and np.isfinite(truth.external_q).all():
+        q = np.asarray(truth.external_q, float)
+        cause[np.abs(q / q[first] - 1) > drift] = "qext drift"
+        lagged = np.vstack([np.repeat(q[:1], move_pulses, axis=0), q])[:n_pulses]
+        cause[np.abs(q / lagged - 1) > 1e-2] = "qext move"
+    if truth.beam_ma is not None and np.isfinite(truth.beam_ma).all():
+        beam = np.asarray(truth.beam_ma, float)
+        cause[beam > 0] = "beam on"
+        changed = np.r_[False, np.abs(np.diff(beam)) > 1e-9]
+        recent = np.convolve(changed.astype(int), np.ones(transition_pulses + 1, int))[:n_pulses] > 0
+        cause[recent] = "beam transition"
+    return cause[first:]
+
+
+def false_alarm_causes(label, alarm, cause, status=None) -> dict:
+    """``{cause: (false alarms, nominal cavity-pulses)}`` over the pulses labelled 0 (usable
+    ones only, as :func:`score_decisions` counts them); ``cause`` from :func:`condition_of`."""
+    nominal = np.asarray(label) == 0
+    if status is not None:
+        nominal &= np.isin(status, ("ok",))
+    alarm = np.asarray(alarm, bool)
+    return {name: (int((alarm & nominal & (cause == name)).sum()), int((nominal & (cause == name)).sum()))
+            for name in CAUSES}

@@ -9,20 +9,22 @@ from .outputs import partial_output
 __all__ = ["record"]
 
 
-def record(chunks, path, *, overwrite=False, progress=None, **writer_options):
+def record(chunks, path, *, overwrite=False, progress=None, events=None, **writer_options):
     """Write an iterator of ``(PulseBatch, Truth or None)`` chunks to ``path``.
 
     The file is created from the first chunk (cavities, samples, sample rate) as
     ``<path>.partial`` (:mod:`socc.io.outputs`) and renamed to ``path`` when the stream ends;
     each chunk is flushed as it arrives, and the writer is closed even if the stream is
     interrupted (Ctrl-C), leaving ``<path>.partial`` with every pulse recorded until then (its
-    ``state`` says ``interrupted``). Returns the number of pulses written.
+    ``state`` says ``interrupted``). ``events``, a function called when the stream ends, gives
+    the operator events ``(pulse_id, cavity name, kind)`` to record in ``/events``. Returns
+    the number of pulses written.
     """
     with partial_output(path, overwrite=overwrite, what="archive") as temporary:
-        return _record(chunks, temporary, progress, writer_options)
+        return _record(chunks, temporary, progress, writer_options, events)
 
 
-def _record(chunks, path, progress, writer_options):
+def _record(chunks, path, progress, writer_options, events=None):
     writer = None
     complete = False
     try:
@@ -40,6 +42,8 @@ def _record(chunks, path, progress, writer_options):
             if progress is not None:
                 progress(batch.n_pulses)
             check_interrupt()
+        if writer is not None and events is not None:
+            writer.add_events(events())
         complete = True
     finally:
         if writer is not None:

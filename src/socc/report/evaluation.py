@@ -23,6 +23,26 @@ def score_table(evaluation) -> str:
     return "\n".join(lines)
 
 
+def cause_table(evaluation) -> str:
+    """Markdown table of every method's false alarms by what the pulse went through (beam
+    transitions, steady beam, Qext moves and drift), or "" when no pulse went through any."""
+    from ..detect.scoring import CAUSES
+
+    causes = evaluation.causes
+    if not causes:
+        return ""
+    first = next(iter(causes.values()))
+    shown = [c for c in CAUSES if first[c][1] and c != CAUSES[-1]]
+    if not shown:
+        return ""
+    shown.append(CAUSES[-1])
+    lines = ["false alarms by cause (alarms / nominal cavity-pulses):",
+             "| method | " + " | ".join(shown) + " |", "| --- |" + " ---: |" * len(shown)]
+    lines += [f"| {spec} | " + " | ".join(f"{row[c][0]} / {row[c][1]}" for c in shown) + " |"
+              for spec, row in causes.items()]
+    return "\n".join(lines)
+
+
 def _first_event(evaluation):
     for spec in evaluation.scores:
         for event in evaluation.scores[spec].events:

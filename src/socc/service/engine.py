@@ -15,11 +15,16 @@ of the contract allow it: never above the cavity's hard maximum, never more than
 
 from __future__ import annotations
 
+import logging
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import UnrecordedBeamWarning
 from ..pulses import PulseBatch
+
+_log = logging.getLogger("socc.serve")
 
 __all__ = ["StationEngine", "PulseResult", "MODES", "STATES", "STATUSES"]
 
@@ -100,6 +105,8 @@ class StationEngine:
         self._refused = np.zeros(self.n, np.int64)     # pulses to wait after a refused write
         self.last_complete = None                      # time of the last complete pulse
         self.shape_errors = 0
+        self.unrecorded_beam = 0                       # pulses marked beam-unrecorded
+        self._beam_told = -np.inf                      # when that was last logged
         if mode != "monitor":
             self.set_mode(mode)
 
@@ -203,12 +210,22 @@ class StationEngine:
         self._refused = np.maximum(self._refused - 1, 0)
         if self.state == "learning" or not hasattr(self.detector, "reference_"):
             return self._learn(pulse, batch, nan)
+        before = getattr(self.detector, "unrecorded_beam_pulses_", 0)
         try:
-            decisions = self.detector.update(batch)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UnrecordedBeamWarning)  # said here, at most once a minute
+                decisions = self.detector.update(batch)
         except ValueError:  # the station changed its waveforms (length): learn anew
             self.shape_errors += 1
             self.relearn()
             return self._learn(pulse, batch, nan)
+        if getattr(self.detector, "unrecorded_beam_pulses_", 0) > before:
+            self.unrecorded_beam += 1
+            if now - self._beam_told >= 60.0:
+                self._beam_told = now
+                _log.warning("pulse %d looks beam-loaded on most cavities, but the station publishes no beam "
+                             "current ({P}BEAM:CURRENT): its cavities are not judged (status invalid, %d such "
+                             "pulses so far); publish the beam current", pulse.pulse_id, self.unrecorded_beam)
         status = decisions.status[0].astype(object)
         status[~present] = "missing"
         alarm = decisions.alarm[0] & present
