@@ -63,10 +63,11 @@ def rows(evaluation, label):
     for spec, score in evaluation.scores.items():
         causes = evaluation.causes[spec]
         by_cause = ", ".join(f"{name} {causes[name][0]}/{causes[name][1]}" for name in CAUSES if causes[name][1])
-        events = (f"{score.detected}/{score.quench_events}, early {score.detected_early}/{score.quench_events}, "
+        abrupt = f" ({score.abrupt} abrupt)" if score.abrupt else ""
+        events = (f"{score.detected}/{score.quench_events}, early {score.detected_early}/{score.quench_events}{abrupt}, "
                   f"lead {score.median_lead:.1f}") if score.quench_events else "none"
         out.append(f"| {NAMES.get(spec, spec)} | {label} | {score.false_alarms} / {score.nominal_pulses} | "
-                   f"{by_cause} | {score.unjudged} | {events} |")
+                   f"{by_cause} | {evaluation.decay_only[spec]} | {events} |")
     return out
 
 
@@ -78,8 +79,10 @@ def main():
     lines = ["## Beam, couplers and a day (`benchmarks/bench_beam.py`)", "",
              "Scored by `socc evaluate`'s code (`evaluate_archive`, reference following on). False alarms by "
              "cause: alarms / nominal cavity-pulses that went through it (`socc.detect.scoring.condition_of`). "
-             "\"not judged\": cavity-pulses marked invalid (a beam nobody told the detector about).", "",
-             "| method | data | false alarms | by cause | not judged | quench events (detected, early, median lead) |",
+             "\"decay only\": cavity-pulses judged on their decays alone (a beam nobody told the detector about, "
+             "`beam-unrecorded`). \"abrupt\": quench events with no incipient or soft pulse before the collapse "
+             "(set points at the limit): no method can see those early.", "",
+             "| method | data | false alarms | by cause | decay only | quench events (detected, early, median lead) |",
              "| --- | --- | ---: | --- | ---: | --- |"]
     timings = []
     with tempfile.TemporaryDirectory(prefix="socc-bench-beam-") as folder:

@@ -155,10 +155,12 @@ def test_beam_archives_and_the_false_alarms_by_cause(tmp_path, capsys):
     assert main(["evaluate", str(blind), "--methods", "physics"]) == 0
     captured = capsys.readouterr()
     assert "socc: warning:" in captured.err and "no beam current is given" in captured.err
+    assert captured.err.count("no beam current is given") == 1   # one for the archive, not one per chunk
     assert "Traceback" not in captured.err and "warnings.warn" not in captured.err
     row = next(line for line in captured.out.splitlines() if line.startswith("| physics |"))
     cells = [cell.strip() for cell in row.strip(" |").split("|")]
-    assert cells[1].startswith("0 / ") and int(cells[-1]) > 0   # no alarm; the beam-loaded pulses not judged
+    assert cells[1].startswith("0 / ")                            # no alarm: beam-loaded pulses judged on the decay
+    assert "judged on the decay alone" in captured.err
 
 
 def test_the_day_scenario_logs_its_coupler_move(tmp_path, capsys):

@@ -7,6 +7,7 @@ Archives are streamed chunk by chunk, so memory does not grow with the archive.
 from __future__ import annotations
 
 import contextlib
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,6 +15,7 @@ import numpy as np
 from ._signals import check as check_interrupt
 from .detect import Detector, score_decisions
 from .detect.scoring import condition_of, false_alarm_causes
+from .errors import UnrecordedBeamWarning
 from .io import DetectionWriter, open_archive, partial_output
 
 __all__ = ["detect_archive", "evaluate_archive", "parse_method", "DEFAULT_EVALUATION", "Evaluation"]
@@ -49,6 +51,16 @@ def _fit(archive, method, evaluator, reference_pulses, rng, options=None):
     return detector.fit(archive.batch(0, reference_pulses))
 
 
+@contextlib.contextmanager
+def _one_beam_warning(detector):
+    """One UnrecordedBeamWarning for a whole archive, not one per chunk."""
+    before = getattr(detector, "unrecorded_beam_pulses_", 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnrecordedBeamWarning)
+        yield
+    detector._warn_unrecorded(before)
+
+
 def detect_archive(path, output, *, method="physics", evaluator=None, reference_pulses=50,
                    threshold=None, overwrite=False, chunk=64, progress=None, rng=None, follow=True):
     """Write the detection table of every pulse of ``path`` to ``output``; returns counts.
@@ -68,16 +80,17 @@ def detect_archive(path, output, *, method="physics", evaluator=None, reference_
         with DetectionWriter(temporary, overwrite=True) as writer:
             events = archive.events()
             judge = (lambda b: detector.update(b, events=events)) if follow else detector.decide
-            for start in range(0, archive.info.n_pulses, chunk):
-                decisions = judge(archive.batch(start, start + chunk))
-                writer.append(decisions)
-                alarms += int(decisions.alarm.sum())
-                rows += decisions.alarm.size
-                for value, count in zip(*np.unique(decisions.status, return_counts=True)):
-                    statuses[str(value)] = statuses.get(str(value), 0) + int(count)
-                if progress is not None:
-                    progress(decisions.alarm.shape[0])
-                check_interrupt()
+            with _one_beam_warning(detector):
+                for start in range(0, archive.info.n_pulses, chunk):
+                    decisions = judge(archive.batch(start, start + chunk))
+                    writer.append(decisions)
+                    alarms += int(decisions.alarm.sum())
+                    rows += decisions.alarm.size
+                    for value, count in zip(*np.unique(decisions.status, return_counts=True)):
+                        statuses[str(value)] = statuses.get(str(value), 0) + int(count)
+                    if progress is not None:
+                        progress(decisions.alarm.shape[0])
+                    check_interrupt()
     return {"rows": rows, "alarms": alarms, "status": statuses}
 
 
@@ -91,6 +104,7 @@ class Evaluation:
     residuals: dict = field(default_factory=dict)
     detectors: dict = field(default_factory=dict)
     causes: dict = field(default_factory=dict)
+    decay_only: dict = field(default_factory=dict)   # cavity-pulses judged on the decay alone (unrecorded beam)
     label: np.ndarray | None = None
     quench_limit: np.ndarray | None = None
     first_scored: int = 0
@@ -120,17 +134,20 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
             method, evaluator = parse_method(spec)
             detector = _fit(archive, method, evaluator, reference_pulses, rng)
             alarms, scores, statuses, r1, r2 = [], [], [], [], []
+            result.decay_only[spec] = 0
             judge = (lambda b: detector.update(b, events=events)) if follow else detector.decide
-            for start in range(reference_pulses, archive.info.n_pulses, chunk):
-                decisions = judge(archive.batch(start, start + chunk))
-                alarms.append(decisions.alarm)
-                scores.append(decisions.score)
-                statuses.append(decisions.status)
-                r1.append(decisions.residuals["r1"])
-                r2.append(decisions.residuals["r2"])
-                if progress is not None:
-                    progress(decisions.alarm.shape[0])
-                check_interrupt()
+            with _one_beam_warning(detector):
+                for start in range(reference_pulses, archive.info.n_pulses, chunk):
+                    decisions = judge(archive.batch(start, start + chunk))
+                    alarms.append(decisions.alarm)
+                    scores.append(decisions.score)
+                    statuses.append(decisions.status)
+                    r1.append(decisions.residuals["r1"])
+                    r2.append(decisions.residuals["r2"])
+                    result.decay_only[spec] += int((decisions.fault == "beam-unrecorded").sum())
+                    if progress is not None:
+                        progress(decisions.alarm.shape[0])
+                    check_interrupt()
             alarm, score, status = (np.concatenate(x) for x in (alarms, scores, statuses))
             result.scores[spec] = score_decisions(result.label, alarm, score, status)
             result.causes[spec] = false_alarm_causes(result.label, alarm, cause, status)

@@ -51,6 +51,12 @@ def test_beam_loaded_forward_wave_is_the_closed_form(current):
     q_loaded = w0 / (2 * w12)
     loading = cavity.r_over_q * q_loaded * current * 1e-3 / (field * 1e6 * cavity.active_length)
     assert_allclose(forward, field / 2 * w12 / ext * (1 + loading), rtol=2e-3)
+    # the reflected wave V - F (forward-normalised units): it vanishes at the matched current
+    # I = (2 w_ext - w12) V / k_b, about 5 mA at 23 MV/m for Qext = 4.6e6
+    reflected = np.abs(record.reflected[0, steady]).mean()
+    matched = (2 * ext - w12) * field / station.beam_constant
+    assert_allclose(reflected, abs(field - expected), rtol=2e-2, atol=0.02)
+    assert 4.0 < matched < 6.0
     # without beam, the unloaded forward wave at the same place
     unloaded = station.step([setpoint])
     assert_allclose(np.abs(unloaded.forward[0, steady]).mean(), w12 * setpoint / (2 * ext), rtol=2e-3)

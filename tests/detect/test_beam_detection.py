@@ -8,11 +8,13 @@ from numpy.testing import assert_allclose
 
 from socc.cavity import Station
 from socc.cavity.couplers import CouplerParameters
-from socc.cavity.scenarios import make_scenario, records_to_batch
+from socc.cavity.scenarios import QuenchRamp, make_scenario, records_to_batch
 from socc.detect import Detector, artificial_quench
 from socc.detect.features import beam_inputs
+from socc.detect.scoring import score_decisions
 from socc.errors import UnrecordedBeamWarning
 from socc.sysid import identify, physics_fit
+from socc.truth import Truth
 
 
 def test_the_beam_scenario_switches_beam_and_charge(beamy):
@@ -50,9 +52,23 @@ def test_an_unrecorded_beam_is_said_never_a_storm_of_alarms(beamy):
         decisions = detector.update(blind)
     assert not decisions.alarm.any()
     marked = decisions.fault == "beam-unrecorded"
-    assert marked.any() and np.all(decisions.status[marked] == "invalid")
+    assert marked.any() and np.all(decisions.status[marked] == "ok")   # judged, on the decay alone
     assert np.all(truth.beam_ma[marked.any(axis=1)] > 0)           # only pulses that had beam
     assert detector.unrecorded_beam_pulses_ == int(marked.any(axis=1).sum())
+
+
+def test_a_quench_under_an_unrecorded_beam_is_still_seen_on_the_decay(beamy):
+    batch, truth = beamy
+    blind = batch.replace(beam_current=None)
+    detector = Detector().fit(blind)
+    on = np.flatnonzero(truth.beam_ma > 1.0)[:8]
+    quenched = artificial_quench(batch.select(on), 2)          # every cavity; keep cavity 2's only
+    probe, forward = blind.select(on).probe.copy(), blind.select(on).forward.copy()
+    probe[:, 2], forward[:, 2] = quenched.probe[:, 2], quenched.forward[:, 2]
+    with pytest.warns(UnrecordedBeamWarning):
+        decisions = detector.decide(blind.select(on).replace(probe=probe, forward=forward))
+    assert np.all(decisions.fault == "beam-unrecorded")
+    assert decisions.alarm[:, 2].all() and not np.delete(decisions.alarm, 2, axis=1).any()
 
 
 def test_a_quench_under_beam_is_still_seen(beamy):
@@ -140,3 +156,28 @@ def test_a_logged_coupler_move_is_relearnt_an_unlogged_one_alarms(method):
     assert unlogged.alarm[:, 1].sum() > 200 and not unlogged.alarm[:, [0, 2]].any()
     if method == "physics":
         assert (unlogged.fault[:, 1] == "qext-change").sum() > 200           # and named for what it is
+
+
+def test_the_reference_follows_a_coupler_warming_and_still_sees_the_next_quench_early():
+    """A coupler warming to a higher Qext narrows the bandwidth far beyond the acceptance gate;
+    the reference follows it all the way (a quench only ever widens it), so the quench ramp that
+    starts after the drift is still seen before the field collapses."""
+    rng = np.random.default_rng(11)
+    config, _ = make_scenario("quench-ramp", 3, rng, couplers=CouplerParameters(drift_per_hour=0.6))
+    scenario = QuenchRamp(config, rng, ramping_fraction=0.34, hold_pulses=900)
+    station = Station(config, rng)
+    records = []
+    for i in range(1500):
+        records.append(station.step(scenario.plan(i)[0]))
+        scenario.observe(records[-1])
+    batch, truth = records_to_batch(records, config), Truth.from_records(records, config.quench_limit)
+    detector = Detector().fit(batch.select(slice(0, 50)))
+    start = detector.reference_.median["half_bandwidth"].copy()
+    decisions = detector.update(batch.select(slice(50, None)))
+    drift = (truth.half_bandwidth_hz[850] - truth.half_bandwidth_hz[0]) * 2 * np.pi
+    assert np.all(drift < -8 * detector.reference_.spread["half_bandwidth"])   # far past a 3-sigma gate
+    moved = detector.reference_.median["half_bandwidth"] - start
+    assert np.all(moved < 0.5 * drift)                                          # followed
+    score = score_decisions(truth.label[50:], decisions.alarm)
+    assert score.false_alarms == 0
+    assert score.quench_events >= 1 and score.detected_early == score.quench_events, score.events

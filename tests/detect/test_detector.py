@@ -125,6 +125,11 @@ def test_scoring_follows_the_contract():
     assert score.false_alarms == 1 and score.nominal_pulses == 4
     assert score.false_trips == 1 and score.fault_pulses == 1
     assert score.as_row()["false alarms"] == "1 / 4"
+    assert score.abrupt == 0
+    # a collapse from a nominal pulse (0, 3): no precursor, counted as abrupt
+    sudden = score_decisions(np.array([[0, 0, 3, 4, 0, 1, 2, 3]]).T, np.array([[0, 0, 1, 0, 0, 0, 1, 1]]).T.astype(bool))
+    assert sudden.quench_events == 2 and sudden.abrupt == 1 and sudden.detected_early == 1
+    assert sudden.as_row()["detected early"] == "1 / 2 (1 abrupt)"
 
 
 # -- no silent blind spots (regressions of the review) ---------------------------------------

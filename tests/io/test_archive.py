@@ -243,5 +243,13 @@ def test_a_plain_h5py_archive_with_beam_current_is_read(tmp_path):
         f["pulse_id"] = np.arange(n, dtype=np.int64)
         f["timestamp"] = np.arange(n, dtype=np.float64)
         f["beam_current"] = np.full((n, s), 2.0, np.float32)
+        events = f.create_group("events")   # socc's optional operator events, plain h5py
+        events["pulse_id"] = np.array([1], np.int64)
+        events["cavity"] = np.array(["B"], dtype=h5py.string_dtype())
+        events["kind"] = np.array(["qext-move"], dtype=h5py.string_dtype())
     batch, _ = read_archive(path)
     assert batch.has_beam and batch.beam_current.shape == (n, s)
+    from socc.io import open_archive
+
+    with open_archive(path) as archive:
+        assert archive.events() == [(1, "B", "qext-move")]

@@ -111,3 +111,20 @@ def test_advise_and_control_need_limits(station_pulses):
         StationEngine(service, 1e6, mode="control")
     with pytest.raises(ValueError, match="unknown mode"):
         StationEngine(service, 1e6).set_mode("autopilot")
+
+
+def test_beam_the_station_does_not_publish_holds_the_set_points(station_pulses):
+    """Beam-loaded pulses without {P}BEAM:CURRENT are judged on the decay alone: no alarm
+    storm, and the law holds (nothing raised while socc cannot see the whole drive)."""
+    config, records = station_pulses
+    rng = np.random.default_rng(12)
+    station = Station(config, rng)
+    learning = [station.step(0.85 * config.quench_limit) for _ in range(10)]
+    loaded = [station.step(0.85 * config.quench_limit, beam=4.5) for _ in range(15)]
+    engine = _engine(config)
+    for k, r in enumerate(learning):
+        engine.on_pulse(_assembled(k, r), now=k * 0.1)
+    results = [engine.on_pulse(_assembled(k, r), now=k * 0.1) for k, r in enumerate(loaded, start=10)]
+    assert engine.unrecorded_beam > 0
+    assert all(r.unsure.all() and (r.status == "ok").all() and not r.alarm.any() for r in results)
+    assert all(value <= engine.readback[c] + 1e-12 for r in results for c, value in r.writes.items())

@@ -181,7 +181,8 @@ def test_replaying_an_archive_through_serve_decides_as_the_archive_tools(running
 @pytest.mark.parametrize("publish", [True, False])
 def test_beam_current_is_subscribed_recorded_and_an_unpublished_beam_is_said(running, until, tmp_path, publish):
     """A station with beam: served with {P}BEAM:CURRENT, the decisions take it as a known input
-    and the recorder keeps it; without it, the beam-loaded pulses are marked invalid, not alarms."""
+    and the recorder keeps it; without it, the beam-loaded pulses are said and judged on their
+    decays, never a storm of alarms."""
     from socc.cli import main
     from socc.io import open_archive
 
@@ -218,4 +219,4 @@ def test_beam_current_is_subscribed_recorded_and_an_unpublished_beam_is_said(run
     if publish:
         assert unrecorded == 0 and np.all(status[with_beam] == "ok")
     else:
-        assert unrecorded > 0 and (status[with_beam] == "invalid").any()
+        assert unrecorded > 0 and np.all(status[with_beam] == "ok")   # judged on the decay alone

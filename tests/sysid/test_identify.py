@@ -168,6 +168,22 @@ def test_real_processed_pulse_matches_the_reference_traces(shared_data):
     assert np.nanmedian(np.abs(trace_dw[0, span] + data["dw_pul"][span])) < 2 * np.pi * 15
 
 
+def test_real_processed_pulse_the_beam_as_a_known_input(shared_data):
+    """The processed 2023 pulse with beam: its bunch train (where the beam drive exceeds 3,000)
+    given to physics_fit as a known input brings the half bandwidth from 6.5 % above the decay's
+    to within 2 % of it, and the drive gain to 2 x the decay half bandwidth (real, within 1 %)."""
+    data = np.load(shared_data / "flash2008" / "cavid_beam_pulse.npz")
+    beam_drive, decay = data["vdbeam"], float(data["halfbw_decay"])
+    train = np.abs(beam_drive) > 3000
+    current = np.where(train, np.abs(beam_drive), 0.0)     # in the drive's units: h = -g e^{j phi}
+    gain = -2 * decay * np.exp(1j * np.angle(np.sum(beam_drive[train])))
+    blind = physics_fit(data["vc"], data["vd"], 1e-6)
+    known = physics_fit(data["vc"], data["vd"], 1e-6, beam=current, beam_gain=np.array(gain))
+    assert float(blind["half_bandwidth"]) / decay - 1 > 0.05
+    assert abs(float(known["half_bandwidth"]) / decay - 1) < 0.02
+    assert abs(complex(known["drive_gain"]) / (2 * decay) - 1) < 0.015
+
+
 def test_inverse_pulse_values_are_the_power_weighted_means_of_its_traces(lorentz_batch):
     """Means over the trace samples k = half + 4 i, the same with or without kept traces."""
     from socc.sysid.physics import default_window

@@ -291,8 +291,9 @@ class Station:
             feed-forward compensates ``beam_compensation`` of its expected loading, the
             vector-sum loop the rest.
         time_scale : float
-            Seconds of machine time per pulse period (1 normally; a compressed day runs the
-            couplers' heating and the slow detuning drift faster).
+            Seconds of machine time per pulse period for the couplers (1 normally; a
+            compressed day runs their motors and heating faster). The detuning drift and the
+            wall's cooling keep real time (a scenario's ``detuning`` gives the day's slow drift).
         microphonics_hz, detuning_hz : array_like, optional
             Extra microphonics (rms, Hz) and a slow detuning offset (Hz) per cavity for this
             pulse (a scenario's bursts and temperature drifts).

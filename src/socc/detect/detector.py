@@ -35,6 +35,8 @@ TWO_PI = 2 * np.pi
 COUPLING_FAULTS = ("qext-change", "forward-calibration")
 #: the reference's follow rate on such pulses (a 20-pulse time constant)
 FAST_FOLLOW = 0.05
+#: the quench features measured after the RF (and the beam) stopped: blind to beam loading
+DECAY_FEATURES = ("half_bandwidth_decay", "inverse_loaded_q")
 
 MIN_SPREAD = {
     "half_bandwidth": TWO_PI * 0.15, "half_bandwidth_late": TWO_PI * 0.15, "half_bandwidth_decay": TWO_PI * 0.15,
@@ -111,8 +113,8 @@ class Detector(BaseEstimator):
         Memory of :meth:`update`'s drift following, pulses (default 600, one minute at 10 Hz):
         each accepted pulse moves the medians by ``1 / memory_pulses`` of its difference.
     accept_sigmas : float
-        A pulse moves the reference only when every quench feature is within this many robust
-        sigmas of it (default 3, well below the alarm threshold).
+        A pulse moves the reference only when no quench feature is this many robust sigmas or
+        more above it (default 3, well below the alarm threshold; below it, any distance).
     guard_pulses : int
         Nor within this many pulses after an alarm on the cavity (default 50).
     cavity : CavityParameters, optional
@@ -259,8 +261,9 @@ class Detector(BaseEstimator):
         pulses = getattr(self, "unrecorded_beam_pulses_", 0) - before
         if pulses:
             warnings.warn(f"{pulses} pulse(s) look beam-loaded on most cavities at once, but no beam current is "
-                          "given (archive dataset beam_current, PV {P}BEAM:CURRENT): their cavities are marked "
-                          "invalid (fault beam-unrecorded), not judged", UnrecordedBeamWarning, stacklevel=3)
+                          "given (archive dataset beam_current, PV {P}BEAM:CURRENT): their cavities are judged "
+                          "on the decay alone (fault beam-unrecorded; later and less sensitive, as loaded Q is)",
+                          UnrecordedBeamWarning, stacklevel=3)
 
     def score(self, batch: PulseBatch, chunk: int = 32) -> Decisions:
         """Alias of :meth:`decide`, kept for code written before it was renamed (in
@@ -376,7 +379,7 @@ class Detector(BaseEstimator):
         evidence = quench_evidence(features, self.reference_)
         threshold = self.evaluator_.threshold_
         decay_calm = np.ones(alarm.shape, bool)
-        for name in ("half_bandwidth_decay", "inverse_loaded_q"):
+        for name in DECAY_FEATURES:
             z = evidence[name][0]
             decay_calm &= ~(np.isfinite(z) & (z > threshold))
         count = (alarm & decay_calm).sum(axis=1)
@@ -404,9 +407,12 @@ class Detector(BaseEstimator):
         if batch.beam_current is None:
             unrecorded = self._beam_unrecorded(features, alarm, status)
             if unrecorded.any():
+                # the drive-side evidence carries the unknown beam: judge on the decay alone
+                # (after the RF and the beam are off, as a loaded-Q detector does)
+                decay_score, decay_alarm = self.evaluator_.evaluate(features, residuals, only=DECAY_FEATURES)
                 fault = np.where(unrecorded, "beam-unrecorded", fault)
-                status = np.where(unrecorded, "invalid", status)
-                alarm = alarm & ~unrecorded
+                score = np.where(unrecorded, decay_score, score)
+                alarm = np.where(unrecorded, decay_alarm & (status == "ok"), alarm)
                 marked = int(unrecorded.any(axis=1).sum())
                 self.unrecorded_beam_pulses_ = getattr(self, "unrecorded_beam_pulses_", 0) + marked
         return Decisions(pulse_id=batch.pulse_id.copy(), cavities=batch.cavities, alarm=alarm, status=status,

@@ -55,11 +55,16 @@ def quench_evidence(features, reference):
 
 
 def explained(features, reference, accept_sigmas):
-    """Per (pulse, cavity): every quench feature within ``accept_sigmas`` of the reference, the
-    pulses that may move it (:meth:`socc.detect.Detector.update`)."""
+    """Per (pulse, cavity): no quench feature ``accept_sigmas`` or more above the reference, the
+    pulses that may move it (:meth:`socc.detect.Detector.update`).
+
+    One-sided on purpose: a quench only ever raises the evidence, so a cavity that drifts the
+    other way (a coupler warming to a higher Qext narrows the bandwidth) is followed however
+    far it has gone; a two-sided gate locks the reference out of such a drift for good, and the
+    growing offset then hides the next quench onset until the field collapses."""
     quiet = None
     for z, _ in quench_evidence(features, reference).values():
-        ok = np.isfinite(z) & (np.abs(z) < accept_sigmas)
+        ok = np.isfinite(z) & (z < accept_sigmas)
         quiet = ok if quiet is None else quiet & ok
     return quiet
 
@@ -89,11 +94,15 @@ class ThresholdEvaluator(BaseEstimator):
         self.reference_ = reference
         return self
 
-    def evaluate(self, features, residuals):
+    def evaluate(self, features, residuals, only=None):
+        """Score and alarm per (pulse, cavity); ``only`` names the quench features to use
+        (default all of the method's)."""
         if not hasattr(self, "reference_"):
             raise NotFittedError("ThresholdEvaluator is not fitted; call fit first")
         scores, alarms = [], []
-        for z, shift in quench_evidence(features, self.reference_).values():
+        for name, (z, shift) in quench_evidence(features, self.reference_).items():
+            if only is not None and name not in only:
+                continue
             scores.append(z)
             alarms.append((z > self.threshold_) & (shift > TWO_PI * self.min_shift_hz_))
         stacked = np.stack(scores)

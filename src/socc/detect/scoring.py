@@ -5,7 +5,9 @@
 * quench event: a maximal run of consecutive pulses of one cavity labelled 1-4 that holds at
   least one 2 or 3. Detected when a pulse of the run, up to and including its first 3, raises
   an alarm (pulses labelled 4 are skipped); detected early when the first alarm is on a 1 or 2
-  before any 3; the lead is the number of pulses from the first alarm to the first 3.
+  before any 3; the lead is the number of pulses from the first alarm to the first 3. Events
+  whose first 3 has no 1 or 2 before it (a field collapse from a nominal pulse: no precursor
+  to see) are counted too (``abrupt``): no method can detect those early.
 * incipient episode: a run of only 1 (and 4); how many raised an alarm is reported.
 * ROC-AUC: scores of the pulses labelled 1-3 (positives) against those labelled 0 and 5
   (negatives); pulses with status other than ``ok`` are left out.
@@ -35,6 +37,7 @@ class Score:
     roc_auc: float = float("nan")
     events: list = field(default_factory=list)
     unjudged: int = 0   # cavity-pulses with RF that the detector marked invalid (not judged)
+    abrupt: int = 0     # quench events with no 1 or 2 before their first 3 (early impossible)
 
     @property
     def median_lead(self) -> float:
@@ -45,7 +48,8 @@ class Score:
             "false alarms": f"{self.false_alarms} / {self.nominal_pulses}",
             "false trips": f"{self.false_trips} / {self.fault_pulses}",
             "quench events detected": f"{self.detected} / {self.quench_events}",
-            "detected early": f"{self.detected_early} / {self.quench_events}",
+            "detected early": f"{self.detected_early} / {self.quench_events}"
+                              + (f" ({self.abrupt} abrupt)" if self.abrupt else ""),
             "median lead (pulses)": f"{self.median_lead:.1f}",
             "incipient episodes alarmed": f"{self.incipient_alarmed} / {self.incipient_episodes}",
             "ROC-AUC": f"{self.roc_auc:.3f}",
@@ -67,7 +71,7 @@ def score_decisions(label, alarm, score=None, status=None) -> Score:
     scored = np.ones(label.shape, bool) if status is None else (np.asarray(status) == "ok")
     nominal = (label == 0) & scored
     faults = (label == 5) & scored
-    events, leads, detected, early = [], [], 0, 0
+    events, leads, detected, early, abrupt = [], [], 0, 0, 0
     incipient, incipient_alarmed = 0, 0
     for c in range(label.shape[1]):
         for a, b in _runs(np.isin(label[:, c], (1, 2, 3, 4))):
@@ -80,6 +84,7 @@ def score_decisions(label, alarm, score=None, status=None) -> Score:
                 continue
             threes = np.flatnonzero(run == 3)
             limit = threes[0] + 1 if threes.size else len(run)
+            abrupt += bool(threes.size) and not np.isin(run[:threes[0]], (1, 2)).any()
             alarms = np.flatnonzero(hit[:limit])
             event = {"cavity": c, "start": int(a), "stop": int(b), "detected": bool(alarms.size)}
             if alarms.size:
@@ -105,6 +110,7 @@ def score_decisions(label, alarm, score=None, status=None) -> Score:
                  fault_pulses=int(faults.sum()), false_trips=int((alarm & faults).sum()),
                  quench_events=len(events), detected=detected, detected_early=early, leads=leads,
                  incipient_episodes=incipient, incipient_alarmed=incipient_alarmed, roc_auc=auc, events=events,
+                 abrupt=abrupt,
                  unjudged=0 if status is None else int(((np.asarray(status) == "invalid") & (label != 4)).sum()))
 
 

@@ -50,6 +50,7 @@ class PulseResult:
     state: str = "running"
     batch: PulseBatch | None = None          # for the archive
     decided: bool = True                     # False: no cavity could be decided (counts as missed)
+    unsure: np.ndarray | None = None         # judged on the decay alone (beam not published): never raised
 
 
 def _stack(batches) -> PulseBatch:
@@ -224,15 +225,16 @@ class StationEngine:
             if now - self._beam_told >= 60.0:
                 self._beam_told = now
                 _log.warning("pulse %d looks beam-loaded on most cavities, but the station publishes no beam "
-                             "current ({P}BEAM:CURRENT): its cavities are not judged (status invalid, %d such "
-                             "pulses so far); publish the beam current", pulse.pulse_id, self.unrecorded_beam)
+                             "current ({P}BEAM:CURRENT): its cavities are judged on the decay alone and their set "
+                             "points held (%d such pulses so far); publish the beam current", pulse.pulse_id, self.unrecorded_beam)
         status = decisions.status[0].astype(object)
         status[~present] = "missing"
         alarm = decisions.alarm[0] & present
         score = np.where(present, decisions.score[0], np.nan)
         half_bw = np.where(present, decisions.half_bandwidth[0] / (2 * np.pi), np.nan)
         result = PulseResult(pulse.pulse_id, pulse.timestamp, alarm, status.astype(str), score, half_bw, nan.copy(),
-                             state=self.state, batch=batch, decided=bool(present.any()))
+                             state=self.state, batch=batch, decided=bool(present.any()),
+                             unsure=decisions.fault[0] == "beam-unrecorded")
         if self.mode != "monitor":
             self._laws(result, present)
         return result
@@ -274,11 +276,12 @@ class StationEngine:
             # someone else moved the set point (an operator, the station's clamp): follow it
             if abs(seen - law.setpoint) > 1e-6:
                 law.follow(seen)
+        unsure = np.zeros(self.n, bool) if result.unsure is None else result.unsure
         for c, law in enumerate(self.laws):
             if status[c] == "missing":
                 law.update(None)
-            elif status[c] in ("reference", "no-rf", "invalid"):
-                law.update(False, valid=False)
+            elif status[c] in ("reference", "no-rf", "invalid") or (unsure[c] and not result.alarm[c]):
+                law.update(False, valid=False)   # unsure: hold (an alarm still backs off)
             else:
                 law.update(bool(result.alarm[c]), valid=True)
             result.setpoint[c] = law.setpoint
