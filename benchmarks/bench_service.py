@@ -43,6 +43,18 @@ def _environment(server_port, broadcast):
     return env
 
 
+def _stopped(process, name, work, timeout=60.0):
+    """Wait for ``process`` to exit; on a hang, dump its threads' stacks (py-spy) and kill it."""
+    try:
+        return process.wait(timeout)
+    except subprocess.TimeoutExpired:
+        dump = subprocess.run(["py-spy", "dump", "--pid", str(process.pid)], capture_output=True, text=True)
+        process.kill()
+        process.wait()
+        raise RuntimeError(f"{name} did not exit within {timeout:.0f} s of SIGTERM; its threads:\n{dump.stdout}"
+                           f"{dump.stderr}\nits log: {work}") from None
+
+
 def main(argv=None):
     import psutil
     from p4p.client.thread import Context
@@ -53,6 +65,8 @@ def main(argv=None):
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--cavities", type=int, default=32)
     parser.add_argument("--seed", type=int, default=8401)
+    parser.add_argument("--no-pin", dest="pin", action="store_false",
+                        help="let the IOC and the service share the cores (default: one core each)")
     args = parser.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="socc-bench-service-"))
     broadcast = _port(socket.SOCK_DGRAM)
@@ -60,13 +74,19 @@ def main(argv=None):
     config, truth = work / "station.toml", work / "truth.h5"
     ioc = subprocess.Popen([sys.executable, "-m", "socc.cli", "ioc", "--prefix", PREFIX, "--cavities",
                             str(args.cavities), "--seed", str(args.seed), "--write-config", str(config),
-                            "--truth", str(truth)], env=ioc_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            "--truth", str(truth)], env=ioc_env, stdout=(work / "ioc.out").open("wb"),
+                           stderr=subprocess.STDOUT)
     while not config.exists():
         time.sleep(0.1)
     serve = subprocess.Popen([sys.executable, "-m", "socc.cli", "serve", "--prefix", PREFIX, "--config", str(config),
                               "--mode", "control", "--audit", str(work / "audit.jsonl")] + ([] if os.environ.get("NOARCHIVE") else ["--archive", str(work / "archive")]),
-                             env=serve_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             env=serve_env, stdout=(work / "serve.out").open("wb"), stderr=subprocess.STDOUT)
+    # (logs to files: a pipe nobody reads fills after some 64 kB and blocks the writer)
     service = psutil.Process(serve.pid)
+    pinned = args.pin and len(os.sched_getaffinity(0)) >= 2
+    if pinned:   # the station IOC is another machine on a real site: give each its own core
+        psutil.Process(ioc.pid).cpu_affinity([0])
+        service.cpu_affinity([1])   # the recorder process it starts inherits it (and runs niced)
     latencies, state = [], {"value": "starting", "missed": 0}
     client_env = _environment(_port(), broadcast)
     with Context("pva", conf={k: v for k, v in client_env.items() if k.startswith("EPICS_PVA_")}, useenv=False) as ctx:
@@ -87,7 +107,7 @@ def main(argv=None):
         started = time.monotonic()
         while state["value"] != "running":
             if serve.poll() is not None:
-                raise RuntimeError(serve.stderr.read().decode())
+                raise RuntimeError((work / "serve.out").read_text())
             time.sleep(0.2)
         ready = time.monotonic() - started
         memory_start = service.memory_info().rss
@@ -103,10 +123,12 @@ def main(argv=None):
         missed = state["missed"] - missed_start
         for s in subscriptions:
             s.close()
+    stopping = time.monotonic()
     serve.send_signal(signal.SIGTERM)
-    serve.wait(60)
+    shutdown = _stopped(serve, "socc serve", work)
+    shutdown_s = time.monotonic() - stopping
     ioc.send_signal(signal.SIGTERM)
-    ioc.wait(60)
+    _stopped(ioc, "socc ioc", work)
     pulse_id, _, setpoint, labels, field = read_truth_file(truth, field=True)
     tail = slice(len(pulse_id) - 1200, len(pulse_id))
     ratio = field[tail].mean(axis=0) / labels.quench_limit
@@ -121,7 +143,9 @@ def main(argv=None):
     lines = ["## Service soak (`benchmarks/bench_service.py`)", "",
              f"`socc ioc` ({args.cavities} cavities, 10 Hz) and `socc serve --mode control --archive` as two processes "
              f"on loopback for {args.minutes:g} minutes ({len(latency):,} decided pulses after the {ready:.1f} s start-up, "
-             "kernels cached); this process watched the service's PVs.", "",
+             "kernels cached); this process watched the service's PVs. "
+             + ("The IOC and the service were pinned to one core each (on a site the IOC is another machine)."
+                if pinned else "The IOC and the service shared the cores."), "",
              "| figure | value | target |", "| --- | ---: | ---: |",
              f"| missed pulses (`MISSED` over the run) | {missed} | 0 |",
              f"| latency p50 (`LATENCY`: last waveform in -> decisions out) | {np.percentile(settled, 50):.2f} ms | |",
@@ -133,8 +157,13 @@ def main(argv=None):
              f"(largest {max(samples) / 1e6:.0f}) | flat |",
              f"| every cavity's mean field over the last 2 minutes / its true limit | {ratio.min():.1%} .. {ratio.max():.1%} "
              "| >= 97 % |",
-             f"| hard quenches | {hard} | 0 |"]
-    write_section("bench_service", "\n".join(lines))
+             f"| hard quenches | {hard} | 0 |",
+             f"| SIGTERM to exit of `socc serve` (archive closed) | {shutdown_s:.1f} s, exit status {shutdown} | "
+             "seconds, 0 |"]
+    if args.minutes >= 10:
+        write_section("bench_service", "\n".join(lines))
+    else:   # a check, not the figures
+        print("\n".join(lines))
 
 
 if __name__ == "__main__":

@@ -177,3 +177,21 @@ def test_the_watchdog_never_goes_below_the_floor():
     for _ in range(100):
         law.update(None)
     assert law.setpoint == 15.0 and "floor" in law.audit[-1].reason
+
+
+def test_the_proven_gradient_is_the_lowest_of_each_window_of_a_clean_run():
+    """The O(1) sliding minimum gives what min() over the last clean_pulses set points gives."""
+    rng = np.random.default_rng(3)
+    law = SOCCController(20.0, 25.0, clean_pulses=7, proven=None)
+    run, proven = [], None
+    for setpoint in rng.uniform(15, 25, 400):
+        if rng.random() < 0.03:
+            law._end_clean_run()
+            run = []
+            continue
+        law._note_clean(float(setpoint))
+        run.append(float(setpoint))
+        if len(run) >= 7:
+            lowest = min(run[-7:])
+            proven = lowest if proven is None else max(proven, lowest)
+        assert law.proven == proven

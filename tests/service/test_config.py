@@ -33,6 +33,19 @@ def test_an_lcls2_style_mapping_gives_its_names_and_converts_amplitude_phase():
     assert channels.setpoint_out(channels.setpoint_in(15.0)) == pytest.approx(15.0)
 
 
+@pytest.mark.parametrize("example", ["station-sim.toml", "station-lcls2.toml"])
+def test_rows_of_every_cavity_combine_as_one_by_one(example):
+    channels = load_config(EXAMPLES / example).channels
+    rng = np.random.default_rng(4)
+    firsts = [rng.uniform(1, 20, 7).astype(np.float32) for _ in range(3)]
+    seconds = [rng.uniform(-90, 90, 7) for _ in range(3)]
+    rows = channels.combine_rows(firsts, seconds)
+    assert rows.dtype == np.complex128 and rows.shape == (3, 7)
+    assert np.array_equal(rows, channels.combine(np.stack(firsts), np.stack(seconds)))
+    with pytest.raises(ValueError):     # a waveform of another length is not silently cut
+        channels.combine_rows(firsts, seconds[:2] + [seconds[2][:5]])
+
+
 def test_dump_and_load_round_trip(tmp_path):
     config = ServiceConfig(cavities=("C1", "C2"), limits={"C1": 25.0, "C2": 27.5}, hard_max={"C1": 27.0, "C2": 30.0},
                            rise_limit=0.05)

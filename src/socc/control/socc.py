@@ -197,6 +197,8 @@ class SOCCController:
         self._setpoint = float(setpoint)
         self.history = deque([float(setpoint)], maxlen=3)   # rule 2 needs the last three
         self._clean = deque(maxlen=self.clean_pulses)       # set points of the current clean run
+        self._lowest = deque()    # (index in the run, set point), increasing: the window's minimum first
+        self._run_length = 0
         if isinstance(proven, str) and proven == "start":
             proven = float(setpoint)
         elif proven is not None:
@@ -244,11 +246,24 @@ class SOCCController:
         return min(step, self.max_rise)
 
     def _note_clean(self, setpoint):
-        """A valid pulse without an alarm at ``setpoint``: the clean run goes on."""
+        """A valid pulse without an alarm at ``setpoint``: the clean run goes on. The lowest set
+        point of its last ``clean_pulses`` pulses is kept by a monotone deque (O(1) a pulse)."""
         self._clean.append(setpoint)
-        if len(self._clean) == self.clean_pulses:
-            proven = min(self._clean)
+        self._run_length += 1
+        lowest = self._lowest
+        while lowest and lowest[-1][1] >= setpoint:
+            lowest.pop()
+        lowest.append((self._run_length, setpoint))
+        if lowest[0][0] <= self._run_length - self.clean_pulses:
+            lowest.popleft()
+        if self._run_length >= self.clean_pulses:
+            proven = lowest[0][1]
             self.proven = proven if self.proven is None else max(self.proven, proven)
+
+    def _end_clean_run(self):
+        self._clean.clear()
+        self._lowest.clear()
+        self._run_length = 0
 
     def update(self, quench: bool | None, valid: bool = True) -> float:
         """Take the decision of the pulse just measured; return the next set point.
@@ -293,7 +308,7 @@ class SOCCController:
         self.missing = 0
         self.quenches += 1
         self.quench_streak += 1
-        self._clean.clear()
+        self._end_clean_run()
         self.quiet = 0
         if self.quench_streak >= self.quenches_to_recover:
             self.limit_estimate = min(self.limit_estimate, before) if self.state == "suspect" else before

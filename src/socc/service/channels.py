@@ -111,6 +111,21 @@ class ChannelMap:
             value *= self.amplitude_scale
         return value
 
+    def combine_rows(self, firsts, seconds) -> np.ndarray:
+        """:meth:`combine` of one waveform of every cavity, (n_cavities, n_samples): the parts
+        copied straight into the complex array where the map is I/Q (no stacking)."""
+        if self.form != "iq":
+            return self.combine(np.stack(firsts), np.stack(seconds))
+        n = np.shape(firsts[0])[-1]
+        value = np.empty((len(firsts), n), np.complex128)
+        pairs = value.view(np.float64).reshape(len(firsts), n, 2)
+        for row, (first, second) in enumerate(zip(firsts, seconds)):
+            pairs[row, :, 0] = first
+            pairs[row, :, 1] = second
+        if self.amplitude_scale != 1.0:
+            value *= self.amplitude_scale
+        return value
+
     def setpoint_in(self, value) -> float:
         """A set point read from the station, in MV/m."""
         return float(value) * self.setpoint_scale

@@ -177,13 +177,13 @@ class StationEngine:
         waves = {}
         for name in channels.waveforms:
             if present.size == self.n:  # one conversion per waveform for all cavities
-                wave = channels.combine(np.stack([pulse.parts[(name, 0, c)] for c in range(self.n)]),
-                                        np.stack([pulse.parts[(name, 1, c)] for c in range(self.n)]))
+                wave = channels.combine_rows([pulse.parts[(name, 0, c)] for c in range(self.n)],
+                                             [pulse.parts[(name, 1, c)] for c in range(self.n)])
             else:
                 wave = np.full((self.n, n_samples), np.nan + 0j)
                 if present.size:
-                    wave[present] = channels.combine(np.stack([pulse.parts[(name, 0, c)] for c in present]),
-                                                     np.stack([pulse.parts[(name, 1, c)] for c in present]))
+                    wave[present] = channels.combine_rows([pulse.parts[(name, 0, c)] for c in present],
+                                                          [pulse.parts[(name, 1, c)] for c in present])
             waves[name] = wave
         setpoint = np.where(np.isfinite(self.readback), self.readback, np.nan)
         beam = pulse.station_parts.get("beam_current")

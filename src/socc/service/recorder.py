@@ -114,6 +114,10 @@ def _record_loop(channel, directory, station, rotate_mb, rotate_minutes, closed)
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the service decides when the recorder stops
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        os.nice(10)   # background work: the decisions' thread wins the core when a pulse comes
+    except OSError:
+        pass
     recorder = RotatingRecorder(directory, station=station, rotate_mb=rotate_mb, rotate_minutes=rotate_minutes)
     try:
         while True:
