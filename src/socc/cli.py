@@ -201,11 +201,43 @@ file named OUTPUT is always complete; OUTPUT may not be the archive (nor a link 
 """
 
 
+def _add_scale_options(parser):
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--workers", type=_positive_int, default=None,
+                       help="several archives on a local Dask cluster of N worker processes")
+    group.add_argument("--scheduler", default=None, help="several archives on a running Dask scheduler (tcp://host:port)")
+    parser.add_argument("--verbose", action="store_true", help="show Dask's own logs")
+
+
+def _many(args, output_is_folder=False) -> bool:
+    """Several archives (or --workers/--scheduler, or -o a folder): the run over many archives."""
+    if len(args.archive) > 1 or args.workers is not None or args.scheduler is not None:
+        return True
+    return args.output is not None and (output_is_folder or Path(args.output).is_dir())
+
+
+def _many_done(command, result, what) -> int:
+    for archive, why in result.failed.items():
+        print(f"socc {command}: error: {archive}: {why}", file=sys.stderr)
+    print(f"wrote {len(result.done)} {what}" + (f"; {len(result.failed)} archive(s) failed" if result.failed else ""))
+    return EXIT_OK if result.ok else EXIT_USAGE
+
+
+def _scale_call(function, *args, **kwargs):
+    from .scale import DaskMissingError
+
+    try:
+        return function(*args, **kwargs)
+    except DaskMissingError as error:
+        raise _UsageError(f"socc: error: {error}") from None
+    except ValueError as error:
+        raise _UsageError(f"socc: error: {error}") from None
+
+
 def cmd_detect(args) -> int:
     from .io import archive_info, check_output
     from .pipelines import detect_archive
 
-    output = check_output(args.output, [args.archive], overwrite=args.overwrite, what="detection table")
     from .pipelines import parse_method
 
     try:
@@ -214,6 +246,24 @@ def cmd_detect(args) -> int:
         raise _UsageError(f"socc detect: error: {error}") from None
     if args.threshold is not None and evaluator != "threshold":
         raise _UsageError(f"socc detect: error: --threshold applies to the threshold evaluator, not {evaluator!r}")
+    if _many(args):
+        from .scale import detect_many
+
+        with _progress(len(args.archive), "detect") as bar:
+            bar.unit = "archive"
+            result = _scale_call(detect_many, args.archive, args.output, workers=args.workers,
+                                 scheduler=args.scheduler, overwrite=args.overwrite, progress=bar.update,
+                                 verbose=args.verbose, method=args.method, evaluator=args.evaluator,
+                                 reference_pulses=args.reference_pulses, threshold=args.threshold,
+                                 follow=not args.no_follow)
+        for archive, counts in result.done.items():
+            print(f"{archive}: {counts['rows']} rows to {counts['output']}, {counts['alarms']} alarms")
+        alarms = sum(counts["alarms"] for counts in result.done.values())
+        status = _many_done("detect", result, f"detection tables to {args.output}/")
+        return 1 if status == EXIT_OK and args.fail_on_alarm and alarms else status
+    (archive,) = args.archive
+    args.archive = archive
+    output = check_output(args.output, [args.archive], overwrite=args.overwrite, what="detection table")
     info = archive_info(args.archive)
     with _progress(info.n_pulses, "detect") as bar:
         counts = detect_archive(args.archive, output, method=args.method, evaluator=args.evaluator,
@@ -239,6 +289,27 @@ def cmd_evaluate(args) -> int:
             parse_method(spec)
         except ValueError as error:
             raise _UsageError(f"socc evaluate: error: --methods: {error}") from None
+    if _many(args, output_is_folder=True):
+        from .scale import evaluate_many
+
+        if args.output is None:
+            raise _UsageError("socc evaluate: error: with several archives, -o names the folder for the reports")
+        if args.report:
+            raise _UsageError("socc evaluate: error: --report is for one archive; with several, -o names the folder")
+        with _progress(len(args.archive), "evaluate") as bar:
+            bar.unit = "archive"
+            result = _scale_call(evaluate_many, args.archive, args.output, specs, workers=args.workers,
+                                 scheduler=args.scheduler, overwrite=args.overwrite, progress=bar.update,
+                                 verbose=args.verbose, reference_pulses=args.reference_pulses,
+                                 follow=not args.no_follow, use_events=not args.no_events)
+        from .scale import combined_scores
+        from types import SimpleNamespace
+
+        print(score_table(SimpleNamespace(scores=combined_scores(result.done, specs))))
+        print(f"report: {result.summary}")
+        return _many_done("evaluate", result, f"archive reports to {args.output}/")
+    (archive,) = args.archive
+    args.archive = archive
     info = archive_info(args.archive)
     scored = max(info.n_pulses - args.reference_pulses, 0) * len(specs)
     with _progress(scored, "evaluate") as bar:
@@ -392,8 +463,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     detect = sub.add_parser("detect", help="quench detection on every pulse of an archive -> CSV table",
                             epilog=DETECT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    detect.add_argument("archive")
-    detect.add_argument("-o", "--output", required=True, help="detection table to write (.csv)")
+    detect.add_argument("archive", nargs="+", help="one archive, or several (then -o names a folder)")
+    detect.add_argument("-o", "--output", required=True,
+                        help="detection table to write (.csv); with several archives, a folder for OUT/<stem>.csv")
     detect.add_argument("--method", choices=METHODS, default="physics")
     detect.add_argument("--evaluator", choices=sorted(EVALUATORS), default=None,
                         help="default: the method's own (physics, greybox, loaded-q: threshold; subspace: rule)")
@@ -405,17 +477,22 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--fail-on-alarm", action="store_true", help="exit 1 when any alarm was raised")
     detect.add_argument("--no-follow", action="store_true",
                         help="judge every pulse against the first reference (default: follow slow drifts, as socc serve)")
+    _add_scale_options(detect)
     detect.set_defaults(func=cmd_detect)
 
     evaluate = sub.add_parser("evaluate", help="score detectors against an archive's /truth, side by side")
-    evaluate.add_argument("archive")
+    evaluate.add_argument("archive", nargs="+", help="one archive, or several (then -o names a folder)")
+    evaluate.add_argument("-o", "--output", default=None,
+                          help="with several archives: folder for OUT/<stem>.md and the combined OUT/summary.md")
+    evaluate.add_argument("--overwrite", action="store_true", help="replace existing reports in the -o folder")
     evaluate.add_argument("--methods", default="physics:threshold,physics:svm,subspace:rule,subspace:svm,loaded-q:threshold",
                           help="comma-separated METHOD[:EVALUATOR]")
     evaluate.add_argument("--reference-pulses", type=_positive_int, default=50)
     evaluate.add_argument("--no-follow", action="store_true", help="judge every pulse against the first reference")
     evaluate.add_argument("--no-events", action="store_true",
                           help="ignore the archive's operator events (coupler moves): do not re-learn after them")
-    evaluate.add_argument("--report", default=None, help="folder for the figures and summary")
+    evaluate.add_argument("--report", default=None, help="folder for the figures and summary (one archive)")
+    _add_scale_options(evaluate)
     evaluate.set_defaults(func=cmd_evaluate)
 
     run = sub.add_parser("run", help="closed loop: simulated station + detector + SOCC per cavity")
