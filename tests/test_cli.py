@@ -176,3 +176,20 @@ def test_the_day_scenario_logs_its_coupler_move(tmp_path, capsys):
     c = archive.info.cavities.index(cavity)
     assert truth.external_q[pulse_id + 5, c] / truth.external_q[pulse_id - 1, c] > 1.04
     assert truth.beam_ma.max() > 0 and (truth.label >= 2).any()      # beam, and its quenches
+
+
+def test_the_parser_names_match_the_library_and_import_nothing_heavy():
+    import subprocess
+    import sys
+
+    from socc import _names
+    from socc.cavity.scenarios import SCENARIOS
+    from socc.detect import EVALUATORS, METHODS
+
+    assert tuple(METHODS) == _names.METHODS
+    assert tuple(sorted(EVALUATORS)) == _names.EVALUATORS
+    assert tuple(sorted(SCENARIOS)) == _names.SCENARIOS
+    code = ("import sys; from socc.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in ('numba', 'scipy', 'sklearn', 'h5py', 'matplotlib', 'p4p') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"      # socc --help stays well under a second

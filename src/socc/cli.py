@@ -439,7 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"socc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    from .cavity.scenarios import SCENARIOS
+    from ._names import SCENARIOS
 
     sim = sub.add_parser("simulate", help="simulate an RF station into a pulse archive")
     sim.add_argument("--cavities", type=_cavity_count, default=8, help="cavities in the station (1-64)")
@@ -459,7 +459,7 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("archive")
     info.set_defaults(func=cmd_info)
 
-    from .detect import EVALUATORS, METHODS
+    from ._names import EVALUATORS, METHODS
 
     detect = sub.add_parser("detect", help="quench detection on every pulse of an archive -> CSV table",
                             epilog=DETECT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
