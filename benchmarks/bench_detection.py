@@ -72,6 +72,14 @@ def main():
         f"nominal score was {worst:.1f} sigma. Detection ran at {rate:,.0f} cavity-pulses/s.",
         "",
     ]
+    del decisions
+    score, decisions, seconds, worst = run("integral:threshold", batch, truth, np.random.default_rng(1))
+    lines += [
+        f"The same pulses with `integral` (the energy balance in integral form at the reference's drive gain, "
+        f"spread floor 0.02 Hz, smallest rise 0.25 Hz): false alarms **{score.false_alarms} / {score.nominal_pulses}**, "
+        f"largest nominal score {worst:.1f} sigma, {decisions.alarm.size / seconds:,.0f} cavity-pulses/s.",
+        "",
+    ]
     paper_nominal = (batch.select(slice(0, REFERENCE + 160)), Truth(
         label=truth.label[:REFERENCE + 160], q0_min=truth.q0_min[:REFERENCE + 160],
         half_bandwidth_hz=truth.half_bandwidth_hz[:REFERENCE + 160], detuning_hz=truth.detuning_hz[:REFERENCE + 160],
@@ -86,7 +94,8 @@ def main():
     config, faults = make_scenario("faults", 8, rng)
     fault_batch, fault_truth = simulate_batch(config, faults, 1500, rng)
 
-    specs = ("physics:threshold", "physics:svm", "subspace:rule", "subspace:svm", "loaded-q:threshold")
+    specs = ("physics:threshold", "physics:svm", "integral:threshold", "subspace:rule", "subspace:svm",
+             "loaded-q:threshold")
     lines += ["**Quench ramps** (16 cavities x 1,450 scored pulses) and **other faults** (8 cavities x 1,450):", "",
               "| method | quench events detected | detected early | median lead | incipient episodes alarmed | "
               "ROC-AUC | false alarms (ramp archive) | false trips (fault archive) | cavity-pulses/s |",

@@ -255,3 +255,21 @@ def test_one_name_means_one_detector_in_detect_and_evaluate(tmp_path, ramp):
                               evaluation.alarm[method][-40:])
     with pytest.raises(ValueError, match="does not apply"):
         parse_method("greybox:rule")
+
+
+def test_the_integral_method_sees_quenches_earlier_at_the_reference_drive_gain(ramp, beamy):
+    batch, truth = ramp
+    scores = {}
+    for method in ("physics", "integral"):
+        detector = Detector(method).fit(batch)
+        decisions = detector.update(batch.select(slice(50, None)))
+        scores[method] = score_decisions(truth.label[50:], decisions.alarm)
+    integral, physics = scores["integral"], scores["physics"]
+    assert integral.false_alarms == 0 and integral.detected_early == integral.quench_events > 0
+    assert integral.median_lead >= physics.median_lead
+    assert integral.incipient_alarmed >= physics.incipient_alarmed
+    assert detector.drive_gain_.shape == (batch.n_cavities,) and np.all(np.isfinite(detector.drive_gain_))
+    # with the beam current given, beam switching stays nominal for it too
+    batch, truth = beamy
+    decisions = Detector("integral").fit(batch).update(batch)
+    assert not decisions.alarm.any()

@@ -41,6 +41,7 @@ DECAY_FEATURES = ("half_bandwidth_decay", "inverse_loaded_q")
 MIN_SPREAD = {
     "half_bandwidth": TWO_PI * 0.15, "half_bandwidth_late": TWO_PI * 0.15, "half_bandwidth_decay": TWO_PI * 0.15,
     "eigenvalue_real": TWO_PI * 0.05, "eigenvalue_imag": TWO_PI * 0.05, "inverse_loaded_q": 1e-10,
+    "half_bandwidth_integral": TWO_PI * 0.02,
     "detuning_step": TWO_PI * 1.0, "glitch": 0.5, "rf_stop": 1.0,
 }
 
@@ -196,7 +197,15 @@ class Detector(BaseEstimator):
         if batch.n_pulses < count:
             raise ValueError(f"fit needs at least {count} pulses for the reference, got {batch.n_pulses}")
         reference_batch = batch.select(slice(0, count))
-        features = _chunked_features(reference_batch, self.method, self.calibration, cavity=self.cavity)
+        self.drive_gain_ = None
+        if self.method == "integral":   # the reference's drive gain first: every pulse is judged at it
+            first = _chunked_features(reference_batch, "physics", self.calibration, cavity=self.cavity)
+            gain = np.where(first.status == "ok", first.drive_gain, np.nan)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # a cavity without usable pulses: NaN
+                self.drive_gain_ = np.nanmedian(gain.real, axis=0) + 1j * np.nanmedian(gain.imag, axis=0)
+        features = _chunked_features(reference_batch, self.method, self.calibration, cavity=self.cavity,
+                                     drive_gain=self.drive_gain_)
         valid = features.status == "ok"
         short = np.flatnonzero(valid.sum(axis=0) < 5)
         if short.size and (not partial or short.size == batch.n_cavities):
@@ -212,7 +221,8 @@ class Detector(BaseEstimator):
         quench = None
         if getattr(evaluator, "name", "") == "svm":
             parts = [self._residuals(_chunked_features(artificial_quench(reference_batch, stage, rng=self.rng),
-                                                       self.method, self.calibration, cavity=self.cavity))
+                                                       self.method, self.calibration, cavity=self.cavity,
+                                                       drive_gain=self.drive_gain_))
                      for stage in (1, 2, 3)]
             quench = {k: np.concatenate([p[k] for p in parts]) for k in ("r1", "r2")}
             nominal = {k: np.where(valid, v, np.nan) for k, v in nominal.items()}
@@ -315,7 +325,8 @@ class Detector(BaseEstimator):
         parts = []
         for start in range(0, batch.n_pulses, chunk):
             part = batch.select(slice(start, start + chunk))
-            features = pulse_features(part, self.method, calibration=self.calibration, cavity=self.cavity)
+            features = pulse_features(part, self.method, calibration=self.calibration, cavity=self.cavity,
+                                      drive_gain=getattr(self, "drive_gain_", None))
             for p in range(part.n_pulses):
                 moved = by_pulse.get(int(part.pulse_id[p]))
                 if moved:
@@ -373,7 +384,7 @@ class Detector(BaseEstimator):
         about (a quench is one cavity's, and its normal-conducting zone shows in the decay).
         Only for ``physics`` with the threshold rule: the other methods have no decay features."""
         ok = status == "ok"
-        if features.method != "physics" or getattr(self.evaluator_, "name", "") != "threshold":
+        if features.method not in ("physics", "integral") or getattr(self.evaluator_, "name", "") != "threshold":
             return np.zeros(alarm.shape, bool)  # other methods have no decay evidence to tell them apart
         n_ok = ok.sum(axis=1)
         evidence = quench_evidence(features, self.reference_)
@@ -391,7 +402,8 @@ class Detector(BaseEstimator):
             raise NotFittedError("this Detector is not fitted; call fit(batch) with the reference pulses first")
 
     def _decide(self, batch):
-        return self._judge(batch, pulse_features(batch, self.method, calibration=self.calibration, cavity=self.cavity))
+        return self._judge(batch, pulse_features(batch, self.method, calibration=self.calibration, cavity=self.cavity,
+                                                 drive_gain=getattr(self, "drive_gain_", None)))
 
     def _judge(self, batch, features):
         residuals = self._residuals(features)
@@ -421,14 +433,14 @@ class Detector(BaseEstimator):
                          detuning=features.detuning, loaded_q=features.loaded_q)
 
 
-def _chunked_features(batch, method, calibration, chunk=32, cavity=None):
+def _chunked_features(batch, method, calibration, chunk=32, cavity=None, drive_gain=None):
     from .features import PulseFeatures
 
-    parts = [pulse_features(batch.select(slice(s, s + chunk)), method, calibration=calibration, cavity=cavity)
-             for s in range(0, batch.n_pulses, chunk)]
+    parts = [pulse_features(batch.select(slice(s, s + chunk)), method, calibration=calibration, cavity=cavity,
+                            drive_gain=drive_gain) for s in range(0, batch.n_pulses, chunk)]
     if len(parts) == 1:
         return parts[0]
-    fields = {name: np.concatenate([getattr(p, name) for p in parts])
+    fields = {name: None if getattr(parts[0], name) is None else np.concatenate([getattr(p, name) for p in parts])
               for name in PulseFeatures.__dataclass_fields__ if name not in ("method", "f0_hz")}
     return PulseFeatures(method=method, f0_hz=parts[0].f0_hz, **fields)
 
@@ -437,7 +449,7 @@ def _take(features, p):
     """The features of pulse ``p`` alone (arrays shaped (1, n_cavities))."""
     from .features import PulseFeatures
 
-    fields = {name: getattr(features, name)[p:p + 1]
+    fields = {name: None if getattr(features, name) is None else getattr(features, name)[p:p + 1]
               for name in PulseFeatures.__dataclass_fields__ if name not in ("method", "f0_hz")}
     return PulseFeatures(method=features.method, f0_hz=features.f0_hz, **fields)
 

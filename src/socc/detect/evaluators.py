@@ -82,7 +82,7 @@ class ThresholdEvaluator(BaseEstimator):
     """
 
     name = "threshold"
-    applies_to = ("physics", "subspace", "greybox", "loaded-q")
+    applies_to = ("physics", "subspace", "greybox", "loaded-q", "integral")
 
     def __init__(self, threshold: float = 8.0, min_shift_hz: float = 1.0):
         self.threshold = threshold
@@ -150,7 +150,7 @@ class SVMEvaluator(BaseEstimator):
     """
 
     name = "svm"
-    applies_to = ("physics", "subspace", "greybox")
+    applies_to = ("physics", "subspace", "greybox", "integral")
 
     def __init__(self, C: float = 1.0):
         self.C = C
@@ -196,12 +196,18 @@ class SVMEvaluator(BaseEstimator):
 EVALUATORS = {cls.name: cls for cls in (ThresholdEvaluator, PaperRule, SVMEvaluator)}
 
 #: the evaluator each method uses unless told otherwise (the same in every command and the API)
-DEFAULT_EVALUATOR = {"physics": "threshold", "subspace": "rule", "greybox": "threshold", "loaded-q": "threshold"}
+DEFAULT_EVALUATOR = {"physics": "threshold", "subspace": "rule", "greybox": "threshold", "loaded-q": "threshold",
+                     "integral": "threshold"}
 
 
 def applicable(method):
     """Names of the evaluators that apply to ``method``."""
     return [name for name, cls in EVALUATORS.items() if method in cls.applies_to]
+
+
+#: per method, the defaults of an evaluator given by name (the user's options win): the integral
+#: half bandwidth is some ten times quieter, so its smallest rise is 0.25 Hz rather than 1 Hz
+METHOD_OPTIONS = {("integral", "threshold"): {"min_shift_hz": 0.25}}
 
 
 def make_evaluator(evaluator, method, **options):
@@ -215,6 +221,7 @@ def make_evaluator(evaluator, method, **options):
     if isinstance(evaluator, str):
         if evaluator not in EVALUATORS:
             raise ValueError(f"unknown evaluator {evaluator!r}; expected one of {sorted(EVALUATORS)}")
+        options = {**METHOD_OPTIONS.get((method, evaluator), {}), **options}
         try:
             instance = EVALUATORS[evaluator](**options)
         except TypeError as error:

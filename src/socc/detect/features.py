@@ -30,7 +30,7 @@ from ._rows import decay_loaded_q_rows, spike_rows, summaries
 
 __all__ = ["PulseFeatures", "pulse_features", "decay_loaded_q", "FEATURE_METHODS"]
 
-FEATURE_METHODS = ("physics", "subspace", "greybox", "loaded-q")
+FEATURE_METHODS = ("physics", "subspace", "greybox", "loaded-q", "integral")
 
 #: evaluate the intra-pulse traces on every 4th sample (a window is 32 samples at 1 MHz)
 TRACE_STRIDE = 4
@@ -53,6 +53,7 @@ class PulseFeatures:
     detuning_step: np.ndarray       # largest change of dw(t) between the two halves of the flattop
     glitch: np.ndarray              # largest probe second difference / robust noise
     f0_hz: float = 1.3e9
+    half_bandwidth_integral: np.ndarray | None = None   # ``integral``: the energy balance in integral form
 
     def quench_features(self) -> dict:
         """The features whose increase means a quench, per method."""
@@ -61,6 +62,10 @@ class PulseFeatures:
                     "half_bandwidth_decay": self.half_bandwidth_decay, "inverse_loaded_q": 1.0 / self.loaded_q}
         if self.method == "loaded-q":
             return {"inverse_loaded_q": 1.0 / self.loaded_q}
+        if self.method == "integral":
+            return {"half_bandwidth_integral": self.half_bandwidth_integral,
+                    "half_bandwidth_late": self.half_bandwidth_late,
+                    "half_bandwidth_decay": self.half_bandwidth_decay, "inverse_loaded_q": 1.0 / self.loaded_q}
         return {"half_bandwidth": -self.eigenvalue.real}
 
 
@@ -123,7 +128,7 @@ def repair_glitches(batch: PulseBatch, max_length: int, scan=None):
 
 
 def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="auto", fast=True,
-                   cavity=None) -> PulseFeatures:
+                   cavity=None, drive_gain=None) -> PulseFeatures:
     """Compute the features of every (pulse, cavity) of ``batch`` for ``method``.
 
     ``fast`` uses the compiled single-pass kernel (:mod:`socc.detect._fast`) for the physics and
@@ -133,14 +138,39 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
     bridged (a one-sample spike or a short clip is a fault of the measurement, not of the
     cavity), and names them (``glitch``). The batch's beam current, if it has one, is a known
     input of every method (``cavity``, the cavity type's R/Q and length, default TESLA).
+
+    ``integral``: the physics features, with the in-pulse half bandwidth and the eigenvalue from
+    :func:`socc.sysid.integral_fit` at ``drive_gain`` (one complex gain per cavity, the nominal
+    reference's; each pulse's own physics gain when None, as in a detector's first pass).
     """
     if method not in FEATURE_METHODS:
         raise ValueError(f"unknown detection method {method!r}; expected one of {FEATURE_METHODS}")
+    if method == "integral":
+        return _integral_features(batch, calibration, fast, cavity, drive_gain)
     batch = _as_complex128(batch)
     scan = scan_pulses(batch.probe, batch.forward)
     if fast and method in ("physics", "loaded-q"):
         return _fast_features(batch, method, calibration, scan, cavity)
     return _general_features(batch, method, calibration, scan, cavity)
+
+
+def _integral_features(batch, calibration, fast, cavity, drive_gain):
+    import dataclasses
+
+    from ..sysid import integral_fit
+    from ..sysid.identification import _prepare_forward
+
+    base = pulse_features(batch, "physics", calibration=calibration, fast=fast, cavity=cavity)
+    batch = _as_complex128(batch)
+    gain = base.drive_gain if drive_gain is None else np.broadcast_to(np.asarray(drive_gain, complex), base.status.shape)
+    ok = (base.status == "ok") & np.isfinite(gain)
+    forward, _ = _prepare_forward(batch, calibration)
+    current, h = beam_inputs(batch, cavity)
+    beam = {} if current is None else {"beam": current, "beam_gain": np.nan_to_num(h)}
+    fit = integral_fit(batch.probe, forward, batch.sample_time, np.where(ok, gain, 1.0), **beam)
+    w12 = np.where(ok, fit["half_bandwidth"], np.nan)
+    dw = np.where(ok, fit["detuning"], np.nan)
+    return dataclasses.replace(base, method="integral", half_bandwidth_integral=w12, eigenvalue=-w12 + 1j * dw)
 
 
 def beam_inputs(batch: PulseBatch, cavity=None):
