@@ -181,3 +181,25 @@ def test_the_reference_follows_a_coupler_warming_and_still_sees_the_next_quench_
     score = score_decisions(truth.label[50:], decisions.alarm)
     assert score.false_alarms == 0
     assert score.quench_events >= 1 and score.detected_early == score.quench_events, score.events
+
+
+def test_a_quench_while_a_moved_coupler_is_relearnt_is_not_missed():
+    """After a logged move the cavity is re-learnt; meanwhile a hard quench while the motor moves
+    (a rise no move can make) and a soft one once a few new rows are in still alarm, and neither
+    enters the new reference."""
+    batch, events = qext_station()
+    probe, forward = batch.probe.copy(), batch.forward.copy()
+    for pulses, stage in ((slice(310, 312), 3), (slice(345, 347), 2)):
+        hit = artificial_quench(batch.select(pulses), stage)
+        probe[pulses, 1], forward[pulses, 1] = hit.probe[:, 1], hit.forward[:, 1]
+    quenched = batch.replace(probe=probe, forward=forward)
+    detector = Detector().fit(quenched)
+    decisions = detector.update(quenched, events=events)
+    assert decisions.alarm[310:312, 1].all() and decisions.alarm[345:347, 1].all()
+    assert not np.delete(decisions.alarm[:, 1], [310, 311, 345, 346]).any()
+    assert not decisions.alarm[:, [0, 2]].any()
+    clean = Detector().fit(batch)
+    clean.update(batch, events=events)
+    for name in ("half_bandwidth", "half_bandwidth_decay"):
+        assert abs(detector.reference_.median[name][1] - clean.reference_.median[name][1]) \
+            < clean.reference_.spread[name][1]

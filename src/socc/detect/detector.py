@@ -35,6 +35,13 @@ TWO_PI = 2 * np.pi
 COUPLING_FAULTS = ("qext-change", "forward-calibration")
 #: the reference's follow rate on such pulses (a 20-pulse time constant)
 FAST_FOLLOW = 0.05
+#: while a cavity re-learns, it is judged against the rows collected so far once it has this
+#: many, with spreads at least this many times the floors of MIN_SPREAD
+PROVISIONAL_ROWS = 5
+PROVISIONAL_FLOOR = 3.0
+#: during a coupler's settling, a rise of the half bandwidth above this (Hz) still alarms: a 5 %
+#: Qext move changes it by some 7 Hz, a hard quench (Q0 < 1e7) by more than 60 Hz
+SETTLE_SHIFT_HZ = 20.0
 #: the quench features measured after the RF (and the beam) stopped: blind to beam loading
 DECAY_FEATURES = ("half_bandwidth_decay", "inverse_loaded_q")
 
@@ -344,16 +351,21 @@ class Detector(BaseEstimator):
         relearn = np.array([rows is not None for rows in self.relearning_])
         if relearn.any():
             status = status.copy()
+            alarm = alarm.copy()
             settling = getattr(self, "settling_", np.zeros(relearn.size, np.int64))
+            provisional = self._provisional_alarm(one, relearn)
+            # while the motor moves, only what no coupler move can do: a rise of SETTLE_SHIFT_HZ
+            shifts = [shift[0] for _, shift in quench_evidence(one, self.reference_).values()]
+            collapse = np.max(np.nan_to_num(np.stack(shifts), nan=-np.inf), axis=0) > TWO_PI * SETTLE_SHIFT_HZ
             for c in np.flatnonzero(relearn):
+                alarm[c] = ok[c] and bool(provisional[c] if settling[c] == 0 else collapse[c])
                 if settling[c] > 0:
                     settling[c] -= 1
-                elif ok[c]:
+                elif ok[c] and not alarm[c]:   # a pulse that alarms is not learnt from
                     self.relearning_[c].append({name: v[0, c] for name, v in values.items()})
                     if len(self.relearning_[c]) >= self.reference_pulses:
                         self._refit(c)
-                status[c] = "reference" if ok[c] else status[c]
-            alarm = alarm & ~relearn
+                status[c] = "reference" if ok[c] and not alarm[c] else status[c]
             decisions = Decisions(**{**decisions.__dict__, "status": status[None], "alarm": alarm[None]})
         self.since_alarm_ = np.where(alarm, 0, self.since_alarm_ + 1)
         fault = decisions.fault[0]
@@ -367,6 +379,35 @@ class Detector(BaseEstimator):
                 self.reference_.follow(values, accepted, rate)
                 self.updates_ += accepted
         return decisions
+
+    def _provisional_alarm(self, features, relearn):
+        """Alarms of the re-learning cavities against what they have collected so far (from
+        ``PROVISIONAL_ROWS`` rows on; spreads at least ``PROVISIONAL_FLOOR`` times the usual
+        floors, the estimate being young): a quench while a reference is re-learnt after a coupler
+        move is not missed. Threshold evaluator only (the others are blind there, as before)."""
+        out = np.zeros(relearn.size, bool)
+        threshold = getattr(self.evaluator_, "threshold_", None)
+        if threshold is None or getattr(self.evaluator_, "name", "") != "threshold":
+            return out
+        names = list(features.quench_features())
+        for c in np.flatnonzero(relearn):
+            rows = self.relearning_[c]
+            if rows is None or len(rows) < PROVISIONAL_ROWS:
+                continue
+            values = features.quench_features()
+            for name in names:
+                column = np.array([row[name] for row in rows], float)
+                median = np.nanmedian(column)
+                spread = max(1.4826 * np.nanmedian(np.abs(column - median)), PROVISIONAL_FLOOR * MIN_SPREAD.get(name, 0.0))
+                value = float(values[name][0, c])
+                shift = value - median
+                if name == "inverse_loaded_q":
+                    shift = shift * np.pi * features.f0_hz
+                if spread > 0 and np.isfinite(value) and (value - median) / spread > threshold \
+                        and shift > TWO_PI * self.evaluator_.min_shift_hz_:
+                    out[c] = True
+                    break
+        return out
 
     def _refit(self, c):
         rows = self.relearning_[c]
@@ -409,6 +450,14 @@ class Detector(BaseEstimator):
         residuals = self._residuals(features)
         score, alarm = self.evaluator_.evaluate(features, residuals)
         fault = name_faults(features, self.reference_, batch.sample_time)
+        coupling = np.isin(fault, COUPLING_FAULTS)
+        if features.method == "integral" and coupling.any() and getattr(self.evaluator_, "name", "") == "threshold":
+            # the integral half bandwidth is read at the reference's drive gain: a named change of
+            # the coupling (forward calibration, Qext) moves it; there the other features decide
+            others = tuple(k for k in features.quench_features() if k != "half_bandwidth_integral")
+            other_score, other_alarm = self.evaluator_.evaluate(features, residuals, only=others)
+            score = np.where(coupling, other_score, score)
+            alarm = np.where(coupling, other_alarm, alarm)
         if self.discriminate:
             threshold = getattr(self.evaluator_, "threshold_", 0.0)
             alarm = alarm & ((fault == "") | (score > 2 * threshold))

@@ -162,6 +162,8 @@ def _integral_features(batch, calibration, fast, cavity, drive_gain):
 
     base = pulse_features(batch, "physics", calibration=calibration, fast=fast, cavity=cavity)
     batch = _as_complex128(batch)
+    # the probe with its glitches bridged, as every method sees it
+    batch, _, _ = repair_glitches(batch, int(round(64e-6 / batch.sample_time)), scan_pulses(batch.probe, batch.forward))
     gain = base.drive_gain if drive_gain is None else np.broadcast_to(np.asarray(drive_gain, complex), base.status.shape)
     ok = (base.status == "ok") & np.isfinite(gain)
     forward, _ = _prepare_forward(batch, calibration)
