@@ -43,6 +43,15 @@ def make_archives(folder, count):
     return paths
 
 
+def _warm(path, folder):
+    import os
+
+    from socc.scale import detect_task
+
+    os.makedirs(folder, exist_ok=True)
+    detect_task(path, os.path.join(folder, f"{os.getpid()}.csv"), {})
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--archives", type=int, default=16)
@@ -60,8 +69,11 @@ def main():
         for workers in (1, 2):
             started = time.perf_counter()
             with _client(workers, None, False) as client:
-                up = time.perf_counter() - started
                 from socc.scale import detect_task, outputs_for
+
+                # every worker loads socc and its compiled kernels (numba's cache) once, first
+                client.run(_warm, paths[0], str(folder / f"warm{workers}"))
+                up = time.perf_counter() - started
 
                 out = folder / f"workers{workers}"
                 out.mkdir()
@@ -84,7 +96,7 @@ def main():
     lines = ["## Many archives on Dask (`benchmarks/bench_scale.py`)", "",
              f"{len(paths)} archives of {CAVITIES} cavities x {PULSES} pulses (`mixed`), detected into their tables "
              "(physics, threshold, following drifts); kernels cached; one compiled-kernel thread per worker.", "",
-             "| run | cluster start-up | wall time (tasks) | cavity-pulses/s |", "| --- | ---: | ---: | ---: |"]
+             "| run | cluster start-up (workers started, socc loaded, kernels from the cache) | wall time (tasks) | cavity-pulses/s |", "| --- | ---: | ---: | ---: |"]
     for name, up, wall in rows:
         lines.append(f"| {name} | {'' if up is None else f'{up:.1f} s'} | {wall:.1f} s | {cavity_pulses / wall:,.0f} |")
     lines += ["", f"2 workers / 1 worker: **{one / two:.2f}x** (target >= 1.5x on this 2-core machine). Tables identical "

@@ -155,6 +155,8 @@ def _client(workers, scheduler, verbose):
         return
     # one compiled-kernel thread per worker process, set before numba starts in it
     with dask.config.set({"distributed.nanny.pre-spawn-environ.NUMBA_NUM_THREADS": 1,
+                          "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 1 << 30,
+                          "distributed.worker.profile.enabled": False,   # its sampling thread takes the GIL
                           "distributed.worker.daemon": False}):
         cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=logging.INFO if verbose else logging.ERROR)
