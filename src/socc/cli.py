@@ -158,35 +158,48 @@ def cmd_info(args) -> int:
     return EXIT_OK
 
 
+DEMO_BUDGET = 90e6  # bytes of waveforms in the demo's archive (with the table and figures: under 100 MB)
+
+
 def cmd_demo(args) -> int:
     from .io import open_archive
+    from .io.keep import read_pulse_table
     from .pipelines import run_station
-    from .report import pulse_figure, pulse_trend_figure
+    from .report import pulse_figure, trend_figure
     from .cavity import PulseTiming
 
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
-    archive = out / "run.h5"
+    archive, table = out / "run.h5", out / "pulses.csv"
     print(f"socc demo: an {args.cavities}-cavity station; the detector learns its reference from 50 pulses, then "
           f"SOCC drives every cavity to its quench limit for {args.pulses} pulses (and the fixed limiter and the "
           "slow walk run on the same station for comparison)")
     with _progress(args.pulses * 3, "demo") as bar:
         lines = run_station(args.cavities, args.pulses, seed=args.seed, output=archive, report=out, overwrite=True,
-                            progress=bar.update)
+                            progress=bar.update, table=table,
+                            waveform_budget=None if args.full_waveforms else DEMO_BUDGET)
     timing = PulseTiming()
+    pulse_id, names, rows = read_pulse_table(table)
+    alarm = rows["alarm"].astype(bool)
+    first, cavity = (np.argwhere(alarm)[0] if alarm.any() else (len(pulse_id) - 1, 0))
     with open_archive(archive) as run:
-        decisions = run.file["decisions"]
-        alarm = decisions["alarm"][()].astype(bool)
-        pulse, cavity = (np.argwhere(alarm)[0] if alarm.any() else (run.info.n_pulses - 1, 0))
-        batch = run.batch(int(pulse), int(pulse) + 1)
-        pulse_figure(batch, 0, int(cavity), timing, path=out / "pulse.png",
-                     title=f"cavity {batch.cavities[int(cavity)]}, pulse {batch.pulse_id[0]}: first quench detection")
-        whole = run.batch()
-        pulse_trend_figure(whole, run.truth(), int(cavity), slice(timing.fill_end, timing.flattop_end),
-                           path=out / "trend.png")
+        kept = run.info.n_pulses
+        index = int(np.searchsorted(run.file["pulse_id"][()], pulse_id[first]))
+        batch = run.batch(index, index + 1)
+        limits = run.truth().quench_limit
+    pulse_figure(batch, 0, int(cavity), timing, path=out / "pulse.png",
+                 title=f"cavity {names[int(cavity)]}, pulse {batch.pulse_id[0]}: first quench detection")
+    trend_figure(pulse_id, rows["field_mv_m"][:, cavity], rows["setpoint_mv_m"][:, cavity], names[int(cavity)],
+                 label=rows["label"][:, cavity], q0_min=rows["q0_min"][:, cavity], limit=limits[int(cavity)],
+                 path=out / "trend.png")
     print("\n".join(lines))
-    print(f"\nwrote {archive}, {out / 'summary.html'}, {out / 'summary.md'}, the figures fig8_setpoints_*.png, "
-          f"pulse.png and trend.png in {out}/")
+    size = archive.stat().st_size
+    what = ("every pulse's waveforms" if args.full_waveforms else
+            f"the waveforms of {kept} of {len(pulse_id)} pulses: every cavity's first detection, alarms and faults, "
+            "evenly spaced context pulses; --full-waveforms keeps all")
+    total = sum(p.stat().st_size for p in out.iterdir() if p.is_file())
+    print(f"\nwrote {total / 1e6:.0f} MB in {out}/: run.h5 ({size / 1e6:.0f} MB, {what}), pulses.csv (every pulse's "
+          "decisions, set points, fields and truth), summary.html, summary.md, fig8_setpoints_*.png, pulse.png, trend.png")
     return EXIT_OK
 
 
@@ -513,6 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--pulses", type=_positive_int, default=2000)
     demo.add_argument("--cavities", type=_cavity_count, default=8)
     demo.add_argument("--seed", type=int, default=1)
+    demo.add_argument("--full-waveforms", action="store_true",
+                      help="keep every pulse's waveforms in run.h5 (about 0.35 MB per pulse of 8 cavities; "
+                           "by default only the pulses that matter, within 90 MB)")
     demo.set_defaults(func=cmd_demo, sample_rate=1e6)
 
     ioc = sub.add_parser("ioc", help="serve socc's simulated station over EPICS PV Access (docs/pv-interface.md)")
@@ -567,6 +583,10 @@ def main(argv=None) -> int:
     try:
         with deferred():  # Ctrl-C and SIGTERM stop at the next safe point, alike
             args = build_parser().parse_args(argv)
+            if args.func is not cmd_info:   # commands that run kernels say when they compile them
+                from ._compile_notice import install
+
+                install()
             return args.func(args)
     except _UsageError as error:
         print(str(error), file=sys.stderr)

@@ -159,13 +159,18 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
 
 def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, report=None, limiter_error=0.05,
                 baselines=("limiter", "walk"), overwrite=False, progress=None, limit_range=(22.0, 32.0),
-                reference_pulses=50):
+                reference_pulses=50, waveform_budget=None, table=None):
     """Closed-loop run of a simulated station under SOCC (``mode="operate"``) or the limit
     finder (``"find-limit"``), with the baselines run on the same station (same seed).
 
     The limiter values are the true limits off by up to ``limiter_error`` either way. Writes the
     archive (with `/decisions`) to ``output`` and the report to ``report`` if given; an
     interruption (Ctrl-C) keeps both for the pulses done. Returns the summary lines.
+
+    ``waveform_budget`` (bytes) keeps only some pulses' waveforms in the archive
+    (:class:`socc.io.keep.WaveformBudget`: every first alarm of a cavity, alarms and faults, one
+    pulse in N); ``table`` (a CSV path) receives every pulse's decisions, set point, flattop field
+    and truth (:class:`socc.io.keep.PulseTable`), whatever the archive keeps.
     """
     from .cavity import StationConfig
     from .control import ClosedLoop
@@ -190,8 +195,14 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
             user_progress(count)
         check_interrupt()
 
+    from .io.keep import PulseTable, WaveformBudget
+
     writer = None
     buffer = []
+    timing = config.timing
+    budget = WaveformBudget(waveform_budget, n_pulses + reference_pulses,
+                            3 * n_cavities * timing.n_samples * np.dtype(np.complex64).itemsize, n_cavities)
+    rows = None
 
     def flush():
         nonlocal buffer
@@ -216,6 +227,16 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
         else:
             d = {"alarm": decisions.alarm.astype(np.int8), "score": decisions.score,
                  "status": decisions.status.astype(object)}
+        if rows is not None:
+            field = np.abs(batch.probe[:, :, timing.fill_end:timing.flattop_end]).mean(axis=-1)
+            rows.append(batch.pulse_id, d["status"], d["alarm"], d["score"], batch.setpoint_per_cavity(), field,
+                        truth.label, truth.q0_min)
+        kept = [k for k in range(batch.n_pulses) if budget.keep(d["alarm"][k], truth.label[k])]
+        if len(kept) < batch.n_pulses:
+            if not kept:
+                return
+            batch, truth = batch.select(kept), truth.select(kept)
+            d = {name: value[kept] for name, value in d.items()}
         buffer.append((batch, truth, d))
         if len(buffer) >= 16:
             flush()
@@ -227,9 +248,12 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
         writer = ArchiveWriter(temporary, config.names, config.timing.n_samples,
                                sample_rate_hz=config.timing.sample_rate_hz, f0_hz=config.cavity.f0_hz,
                                truth=True, quench_limit=config.quench_limit, overwrite=True, decisions=True)
+    if table is not None:
+        rows = PulseTable(outputs.enter_context(partial_output(table, overwrite=True, what="table")), config.names)
+        outputs.callback(rows.close)
     interrupted = finished = False
     try:
-        loop.run(n_pulses, progress=progress, sink=sink if writer is not None else None)
+        loop.run(n_pulses, progress=progress, sink=sink if writer is not None or rows is not None else None)
         finished = True
     except KeyboardInterrupt:
         interrupted = True
@@ -237,6 +261,8 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
         flush()
         if writer is not None:
             writer.close(complete=finished)
+        if rows is not None:
+            rows.close()
     if finished:
         outputs.close()  # complete: the archive gets its name
     results = {}

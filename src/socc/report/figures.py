@@ -75,36 +75,47 @@ def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None):
 
 def pulse_trend_figure(batch, truth=None, cavity=0, flattop=None, path=None):
     """Pulse-by-pulse panel: flattop amplitude, set point, and (with truth) label and Q0."""
-    plt = _pyplot()
-    n_rows = 2 if truth is not None else 1
-    fig, axes = plt.subplots(n_rows, 1, figsize=(9, 3 + 2.2 * n_rows), sharex=True, constrained_layout=True,
-                             squeeze=False)
-    axes = axes[:, 0]
     if flattop is None:
         flattop = slice(batch.n_samples // 2, batch.n_samples // 2 + 1)
     amplitude = np.abs(batch.probe[:, cavity, flattop]).mean(axis=-1)
-    ids = batch.pulse_id
+    setpoint = None if batch.setpoint is None else batch.setpoint_per_cavity()[:, cavity]
+    return trend_figure(batch.pulse_id, amplitude, setpoint, batch.cavities[cavity],
+                        label=None if truth is None else truth.label[:, cavity],
+                        q0_min=None if truth is None else truth.q0_min[:, cavity],
+                        limit=None if truth is None else truth.quench_limit[cavity], path=path)
+
+
+def trend_figure(pulse_id, field, setpoint=None, name="", label=None, q0_min=None, limit=None, path=None):
+    """Pulse-by-pulse panel of one cavity from per-pulse values (MV/m): flattop field, set point
+    and, where known, the truth label, the lowest Q0 and the quench limit."""
+    plt = _pyplot()
+    n_rows = 2 if q0_min is not None else 1
+    fig, axes = plt.subplots(n_rows, 1, figsize=(9, 3 + 2.2 * n_rows), sharex=True, constrained_layout=True,
+                             squeeze=False)
+    axes = axes[:, 0]
+    ids = np.asarray(pulse_id)
     ax = axes[0]
-    ax.plot(ids, amplitude, color="#333333", lw=0.8, label="flattop field")
-    if batch.setpoint is not None:
-        ax.plot(ids, batch.setpoint_per_cavity()[:, cavity], color="#1f77b4", lw=1, ls="--", label="set point")
-    if truth is not None:
-        label = truth.label[:, cavity]
+    ax.plot(ids, field, color="#333333", lw=0.8, label="flattop field")
+    if setpoint is not None:
+        ax.plot(ids, setpoint, color="#1f77b4", lw=1, ls="--", label="set point")
+    if label is not None:
         for value in (1, 2, 3, 5):
-            mask = label == value
+            mask = np.asarray(label) == value
             if mask.any():
-                ax.scatter(ids[mask], amplitude[mask], s=14, color=LABEL_COLOURS[value], label=LABEL_NAMES[value],
-                           zorder=3)
-        ax.axhline(truth.quench_limit[cavity], color="#8c1c13", lw=0.8, ls=":", label="quench limit")
+                ax.scatter(ids[mask], np.asarray(field)[mask], s=14, color=LABEL_COLOURS[value],
+                           label=LABEL_NAMES[value], zorder=3)
+    if limit is not None:
+        ax.axhline(limit, color="#8c1c13", lw=0.8, ls=":", label="quench limit")
+    if q0_min is not None:
         q0 = axes[1]
-        q0.semilogy(ids, truth.q0_min[:, cavity], color="#333333", lw=0.8)
+        q0.semilogy(ids, q0_min, color="#333333", lw=0.8)
         for level, text in ((1e9, "incipient"), (1e8, "soft"), (1e7, "hard")):
             q0.axhline(level, color="#999999", lw=0.6, ls=":")
             q0.text(ids[0], level, f" {text}", va="bottom", fontsize=8, color="#666666")
         q0.set_ylabel("lowest Q0 in pulse")
     ax.set_ylabel("field (MV/m)")
     ax.legend(loc="lower left", ncol=3, fontsize=8, frameon=False)
-    ax.set_title(f"cavity {batch.cavities[cavity]}: pulse by pulse")
+    ax.set_title(f"cavity {name}: pulse by pulse")
     axes[-1].set_xlabel("pulse id")
     if path is not None:
         save_figure(fig, path)
