@@ -1,21 +1,52 @@
-"""How compiled batch kernels share their pulses among numba's threads.
+"""How compiled batch kernels share their pulses among threads.
 
-A kernel over a batch takes ``n_runs = runs(batch)`` (computed here, in Python: a compiled
-call of ``numba.get_num_threads`` would keep the kernel out of numba's disk cache) and splits
-the batch into that many contiguous runs, one per thread, each allocating its scratch arrays
-once. The thread count is numba's: all cores unless ``NUMBA_NUM_THREADS`` or
+A kernel over a batch takes ``n_runs = runs(batch)`` and splits the batch into that many
+contiguous runs. Each run is one call of a compiled *run function* ``run(lo, hi, *args)``
+(``nogil=True``, allocating its scratch arrays once) writing its pulses' rows of preallocated
+outputs; :func:`for_runs` makes the calls, the first in the calling thread and the others on a
+shared pool of Python threads, which run truly in parallel because the compiled code releases
+the GIL. The thread count is numba's: all cores unless ``NUMBA_NUM_THREADS`` or
 ``numba.set_num_threads`` say otherwise (the benchmarks' single-core figures set 1). Pulses are
 independent, so results do not depend on the number of threads (tested).
 
-Each parallel kernel therefore carries the same few lines (``if n_runs == 1`` call the run
-function directly, else ``prange`` over the runs), written out per kernel on purpose: one generic
-driver taking the run function as an argument, or built per function, is not reloaded from
-numba's disk cache: it is compiled again in every new process.
+Why not numba's ``parallel=True`` and ``prange``: each such kernel costs about 5 s more to
+compile (the parfor passes), ten of them a minute of a new user's first run, for no speed a
+batch of independent pulses needs (``benchmarks/bench_startup.py``). The one kernel that keeps
+``prange`` is MOESP's observability kernel, which takes LAPACK's function pointers.
 """
 
 from __future__ import annotations
 
-from numba import get_num_threads, njit
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+from numba import config, get_num_threads, njit
+
+_POOL = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max(1, config.NUMBA_NUM_THREADS - 1), thread_name_prefix="socc-kernel")
+        return _POOL
+
+
+def for_runs(run, batch: int, n_runs: int, *args) -> None:
+    """Call the compiled ``run(lo, hi, *args)`` on ``n_runs`` contiguous runs of ``range(batch)``,
+    in parallel; returns when all are done (an exception in one is raised here)."""
+    if n_runs <= 1 or batch <= 1:
+        run(0, batch, *args)
+        return
+    bounds = [(r * batch // n_runs, (r + 1) * batch // n_runs) for r in range(n_runs)]
+    futures = [_pool().submit(run, lo, hi, *args) for lo, hi in bounds[1:]]
+    try:
+        run(*bounds[0], *args)
+    finally:
+        for future in futures:
+            future.result()
 
 
 def runs(batch: int) -> int:

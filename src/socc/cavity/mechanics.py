@@ -12,7 +12,6 @@ The state ``[x, x'/W]`` is discretised exactly for a zero-order-hold ``|V|^2``.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 from .parameters import MechanicalMode
 
@@ -39,6 +38,8 @@ def mode_matrices(modes, sample_time, scales):
     scales = np.atleast_1d(np.asarray(scales, float))
     phi = np.empty((scales.size, len(modes), 2, 2))
     gam = np.empty((scales.size, len(modes), 2))
+    from scipy.linalg import expm  # here, not at the top: scipy.linalg costs 0.4 s to import
+
     for m, mode in enumerate(modes):
         a, b = _continuous(mode, 1.0)
         augmented = np.zeros((3, 3))
@@ -52,6 +53,8 @@ def mode_matrices(modes, sample_time, scales):
 
 def free_evolution(modes, duration):
     """Transition matrices ``(n_modes, 2, 2)`` of the undriven modes over ``duration`` s."""
+    from scipy.linalg import expm
+
     return np.stack([expm(_continuous(mode, 1.0)[0] * duration) for mode in modes])
 
 

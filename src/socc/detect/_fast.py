@@ -10,16 +10,15 @@ probe glitch are left to the general path (they need the repair).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .._threads import run_bounds
+from .._threads import for_runs
 from ..sysid._inverse_trace import trace_row, trace_scratch
 from ._rows import decay_loaded_q_row, spike_row, summarize_row
 
 __all__ = ["fused_features"]
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length, qfit_length,
                    stride, n_runs, beam, beam_gain, has_beam):
     """Arrays (batch, 9): w12, w12_late, w12_decay, dw, detuning_step, loaded_q, glitch, spikes, n_trace.
@@ -28,16 +27,10 @@ def fused_features(probe, forward, gain, start, stop, ok, sample_time, window, f
     the known beam term when ``has_beam`` (placeholders otherwise). The traces are evaluated on every ``stride``-th
     sample (``k = window // 2 + stride i``). Waveforms are shared among numba's threads in
     ``n_runs`` contiguous runs (:mod:`socc._threads`)."""
-    batch, n = probe.shape
+    batch = probe.shape[0]
     out = np.full((batch, 9), np.nan)
-    if n_runs == 1:  # no thread launch
-        _features_run(0, batch, probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length,
-                      qfit_length, stride, out, beam, beam_gain, has_beam)
-        return out
-    for run in prange(n_runs):
-        lo, hi = run_bounds(run, n_runs, batch)
-        _features_run(lo, hi, probe, forward, gain, start, stop, ok, sample_time, window, f0_hz, decay_length,
-                      qfit_length, stride, out, beam, beam_gain, has_beam)
+    for_runs(_features_run, batch, n_runs, probe, forward, gain, start, stop, ok, float(sample_time), int(window),
+             float(f0_hz), int(decay_length), int(qfit_length), int(stride), out, beam, beam_gain, bool(has_beam))
     return out
 
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import warnings
 
 import numpy as np
-from sklearn.base import BaseEstimator
 
+from .._params import Params
 from ..errors import NotFittedError, UnrecordedBeamWarning
 from ..pulses import PulseBatch
 from .artificial import artificial_quench
@@ -88,7 +88,7 @@ class Decisions:
         return self.alarm.shape
 
 
-class Detector(BaseEstimator):
+class Detector(Params):
     """Quench detector of one station (scikit-learn style: ``__init__`` only stores parameters,
     ``fit`` validates them and learns, learned attributes end in ``_``; works with
     ``sklearn.base.clone``, ``get_params`` and ``set_params``).

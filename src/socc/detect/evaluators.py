@@ -17,8 +17,8 @@
 from __future__ import annotations
 
 import numpy as np
-from sklearn.base import BaseEstimator
 
+from .._params import Params, clone
 from ..errors import NotFittedError
 
 __all__ = ["ThresholdEvaluator", "PaperRule", "SVMEvaluator", "EVALUATORS", "DEFAULT_EVALUATOR", "applicable",
@@ -69,7 +69,7 @@ def explained(features, reference, accept_sigmas):
     return quiet
 
 
-class ThresholdEvaluator(BaseEstimator):
+class ThresholdEvaluator(Params):
     """Alarm when a quench feature rises ``threshold`` robust sigmas and ``min_shift_hz`` above nominal.
 
     Parameters
@@ -112,7 +112,7 @@ class ThresholdEvaluator(BaseEstimator):
         return np.nan_to_num(score, nan=0.0), alarm
 
 
-class PaperRule(BaseEstimator):
+class PaperRule(Params):
     """Paper III.E: ``r_1 > sigmas * sigma(Re lambda_1)`` or ``Im(lambda_1) != 0``.
 
     It applies to the black-box ``subspace`` model only: its second condition presumes
@@ -143,7 +143,7 @@ class PaperRule(BaseEstimator):
         return np.nan_to_num(score, nan=0.0), alarm
 
 
-class SVMEvaluator(BaseEstimator):
+class SVMEvaluator(Params):
     """Linear SVM (scikit-learn ``LinearSVC``) on the standardised residuals ``(r_1, r_2)``.
 
     It applies to the methods with an eigenvalue (``physics``, ``subspace``, ``greybox``).
@@ -214,7 +214,6 @@ def make_evaluator(evaluator, method, **options):
     """A fresh, unfitted evaluator for ``method``: ``evaluator`` is a name of :data:`EVALUATORS`
     (None: the method's default) or an evaluator object, which is cloned (never fitted in
     place). An evaluator that does not apply to the method is refused."""
-    from sklearn.base import clone
 
     if evaluator is None:
         evaluator = DEFAULT_EVALUATOR[method]
@@ -231,7 +230,7 @@ def make_evaluator(evaluator, method, **options):
             raise ValueError("evaluator_options are for an evaluator given by name; set them on the object")
         if not all(hasattr(evaluator, attr) for attr in ("fit", "evaluate")):
             raise TypeError(f"an evaluator needs fit and evaluate methods, got {type(evaluator).__name__}")
-        instance = clone(evaluator, safe=False)
+        instance = clone(evaluator)
     accepted = getattr(instance, "applies_to", None)
     if accepted is not None and method not in accepted:
         raise ValueError(f"evaluator {getattr(instance, 'name', type(instance).__name__)!r} does not apply to method "

@@ -248,7 +248,7 @@ class StationEngine:
         if len(self._reference) >= int(self._detector_options.get("reference_pulses", 50)):
             reference = _stack(self._reference)
             try:
-                from sklearn.base import clone
+                from .._params import clone
 
                 self.detector = clone(self.detector).fit(reference, partial=True)
                 self.state = "running"

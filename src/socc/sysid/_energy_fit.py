@@ -20,9 +20,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .._threads import run_bounds
+from .._threads import for_runs
 
 
 @njit(cache=True, nogil=True)
@@ -54,7 +54,6 @@ def _solve3(xx, xy):
     return sol
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def _fit_kernel(probe, forward, sample_time, window, threshold, stride, n_runs, beam, beam_gain, has_beam):
     # probe, forward: (batch, n_samples) complex; beam (batch, n_samples) float and beam_gain
     # (batch,) complex when has_beam, else (1, 1) and (1,) placeholders. Per entry: -Re p, Re g,
@@ -62,12 +61,8 @@ def _fit_kernel(probe, forward, sample_time, window, threshold, stride, n_runs, 
     # samples used, rms residual of the energy equation.
     batch = probe.shape[0]
     out = np.full((batch, 6), np.nan)
-    if n_runs == 1:  # no thread launch
-        _fit_run(0, batch, probe, forward, sample_time, window, threshold, stride, out, beam, beam_gain, has_beam)
-        return out
-    for run in prange(n_runs):
-        lo, hi = run_bounds(run, n_runs, batch)
-        _fit_run(lo, hi, probe, forward, sample_time, window, threshold, stride, out, beam, beam_gain, has_beam)
+    for_runs(_fit_run, batch, n_runs, probe, forward, float(sample_time), int(window), float(threshold), int(stride), out,
+             beam, beam_gain, bool(has_beam))
     return out
 
 

@@ -16,9 +16,9 @@ in place (channel ``a < m`` of ``w`` is ``u[a]``, the others ``y[a - m]``): no s
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .._threads import run_bounds, runs
+from .._threads import for_runs, runs
 from ._prefetch import prefetch_part
 
 __all__ = ["hankel_gram", "first_block_row", "finite_pulses", "upper_cholesky"]
@@ -74,14 +74,8 @@ def finite_pulses(u, y):
     return out
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def _finite_runs(u, y, out, n_runs):
-    if n_runs == 1:  # no thread launch
-        _finite_run(0, u.shape[0], u, y, out)
-        return
-    for run in prange(n_runs):
-        lo, hi = run_bounds(run, n_runs, u.shape[0])
-        _finite_run(lo, hi, u, y, out)
+    for_runs(_finite_run, u.shape[0], n_runs, u, y, out)
 
 
 @njit(cache=True, nogil=True)
@@ -102,14 +96,8 @@ def first_block_row(u, y, n_blocks):
     return out
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def _first_block_rows(u, y, n_blocks, out, n_runs):
-    if n_runs == 1:  # no thread launch
-        _first_block_row(0, u.shape[0], u, y, n_blocks, out, 0)
-        return
-    for run in prange(n_runs):
-        lo, hi = run_bounds(run, n_runs, u.shape[0])
-        _first_block_row(lo, hi, u, y, n_blocks, out, 0)
+    for_runs(_first_block_row, u.shape[0], n_runs, u, y, int(n_blocks), out, 0)
 
 
 @njit(cache=True, nogil=True)

@@ -20,9 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .._threads import run_bounds, runs
+from .._threads import for_runs, runs
 
 __all__ = ["Calibration", "calibrate", "rf_windows", "reference_plane_mismatch"]
 
@@ -40,14 +40,8 @@ def reference_plane_mismatch(probe, forward, reflected, step=16):
     return out.reshape(shape)
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def _mismatch_runs(probe, forward, reflected, step, out, n_runs):
-    if n_runs == 1:  # no thread launch
-        _mismatch(0, probe.shape[0], probe, forward, reflected, step, out)
-        return
-    for run in prange(n_runs):
-        lo, hi = run_bounds(run, n_runs, probe.shape[0])
-        _mismatch(lo, hi, probe, forward, reflected, step, out)
+    for_runs(_mismatch, probe.shape[0], n_runs, probe, forward, reflected, int(step), out)
 
 
 @njit(cache=True, nogil=True)

@@ -37,9 +37,9 @@ import cmath
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .._threads import run_bounds, runs
+from .._threads import for_runs, runs
 
 from ..errors import IdentificationError
 from ..pulses import PulseBatch
@@ -304,14 +304,8 @@ def _decimate(x, q, start):
     return out.reshape(x.shape[:-1] + (n_blocks,)), s0
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def _block_means_runs(x, start, q, n_blocks, out, n_runs):
-    if n_runs == 1:  # no thread launch
-        _block_means(0, x.shape[0], x, start, q, n_blocks, out)
-        return
-    for run in prange(n_runs):
-        lo, hi = run_bounds(run, n_runs, x.shape[0])
-        _block_means(lo, hi, x, start, q, n_blocks, out)
+    for_runs(_block_means, x.shape[0], n_runs, x, int(start), int(q), int(n_blocks), out)
 
 
 @njit(cache=True, nogil=True)

@@ -37,10 +37,10 @@ that grows with ``W^2`` (0.03 Hz at 32 us for a 400 Hz swing, noise-free).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..errors import IdentificationError
-from .._threads import run_bounds, runs
+from .._threads import for_runs, runs
 from ._energy_fit import _fit_kernel
 from ._inverse_trace import PEAK_STRIDE, trace_row, trace_scratch
 
@@ -176,42 +176,36 @@ def _per_waveform(value, shape, name, dtype):
                                   f"{shape}") from None
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def _inverse_kernel(probe, forward, sample_time, window, threshold, gain, w12, dw, n_runs, beam, beam_gain, has_beam):
-    for run in prange(n_runs):
-        lo, hi = run_bounds(run, n_runs, probe.shape[0])
-        blk, grid = trace_scratch(probe.shape[1], window)
-        for b in range(lo, hi):
-            i = b if has_beam else 0
-            trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1, blk, grid,
-                      beam[i], beam_gain[i], has_beam)
+    for_runs(_inverse_run, probe.shape[0], n_runs, probe, forward, float(sample_time), int(window), float(threshold),
+             gain, w12, dw, beam, beam_gain, bool(has_beam))
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True)
+def _inverse_run(lo, hi, probe, forward, sample_time, window, threshold, gain, w12, dw, beam, beam_gain, has_beam):
+    blk, grid = trace_scratch(probe.shape[1], window)
+    for b in range(lo, hi):
+        i = b if has_beam else 0
+        trace_row(probe[b], forward[b], sample_time, window, threshold, gain[b], w12[b], dw[b], 1, blk, grid,
+                  beam[i], beam_gain[i], has_beam)
+
+
 def _inverse_summary_kernel(probe, forward, sample_time, window, threshold, gain, start, stop, w12, dw, out,
                             n_runs, beam, beam_gain, has_beam):
     """Traces into ``w12``/``dw`` (one row per waveform; with a single row given, a scratch
     row per thread instead), and the ``|V|^2``-weighted means over ``[start, stop)`` and over
     its last quarter into ``out``."""
     keep = w12.shape[0] == probe.shape[0]
-    if n_runs == 1:  # no thread launch
-        _inverse_summary_run(0, probe.shape[0], probe, forward, sample_time, window, threshold, gain, start, stop,
-                             w12, dw, out, keep, beam, beam_gain, has_beam)
-        return
-    for run in prange(n_runs):
-        lo, hi = run_bounds(run, n_runs, probe.shape[0])
-        if keep:
-            _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop,
-                                 w12, dw, out, True, beam, beam_gain, has_beam)
-        else:
-            _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop,
-                                 np.empty((1, probe.shape[1])), np.empty((1, probe.shape[1])), out, False,
-                                 beam, beam_gain, has_beam)
+    for_runs(_inverse_summary_run, probe.shape[0], n_runs, probe, forward, float(sample_time), int(window),
+             float(threshold), gain, start, stop, w12, dw, out, bool(keep), beam, beam_gain, bool(has_beam))
 
 
 @njit(cache=True, nogil=True)
 def _inverse_summary_run(lo, hi, probe, forward, sample_time, window, threshold, gain, start, stop, w12, dw, out,
                          keep, beam, beam_gain, has_beam):
+    if not keep:  # a scratch row of this run's own
+        w12 = np.empty((1, probe.shape[1]))
+        dw = np.empty((1, probe.shape[1]))
     blk, grid = trace_scratch(probe.shape[1], window)
     half = window // 2
     # the means take every PEAK_STRIDE-th trace sample (the trace is correlated over the

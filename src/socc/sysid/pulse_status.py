@@ -13,9 +13,9 @@ One compiled pass per waveform also finds the RF window (steepest rise and fall 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from .._threads import run_bounds, runs
+from .._threads import for_runs, runs
 
 __all__ = ["pulse_status", "scan_pulses", "STATUS_OK", "STATUS_NO_RF", "STATUS_INVALID"]
 
@@ -117,7 +117,6 @@ def _clipped(probe, hi_re, lo_re, hi_im, lo_im, clip_run):
     return False
 
 
-@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"}, parallel=True)
 def _scan(probe, forward, clip_run, n_runs):
     batch, n = probe.shape
     finite = np.ones(batch, np.bool_)
@@ -126,20 +125,15 @@ def _scan(probe, forward, clip_run, n_runs):
     peak_f = np.zeros(batch)
     start = np.zeros(batch, np.int64)
     stop = np.full(batch, n, np.int64)
-    if n_runs == 1:  # no thread launch
-        _scan_run(0, batch, probe, forward, clip_run, np.empty(n), np.empty(n), finite, clipped, peak_v, peak_f, start,
-                  stop)
-        return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
-    for run in prange(n_runs):
-        lo, hi = run_bounds(run, n_runs, batch)
-        _scan_run(lo, hi, probe, forward, clip_run, np.empty(n), np.empty(n), finite, clipped, peak_v, peak_f, start,
-                  stop)
+    for_runs(_scan_run, batch, n_runs, probe, forward, int(clip_run), finite, clipped, peak_v, peak_f, start, stop)
     return finite, clipped, np.sqrt(peak_v), np.sqrt(peak_f), start, stop
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
-def _scan_run(lo, hi, probe, forward, clip_run, power_f, scratch, finite, clipped, peak_v, peak_f, start, stop):
+def _scan_run(lo, hi, probe, forward, clip_run, finite, clipped, peak_v, peak_f, start, stop):
     n = probe.shape[1]
+    power_f = np.empty(n)
+    scratch = np.empty(n)
     for b in range(lo, hi):
         v_row = probe[b]
         f_row = forward[b]
