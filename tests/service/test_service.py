@@ -220,3 +220,29 @@ def test_beam_current_is_subscribed_recorded_and_an_unpublished_beam_is_said(run
         assert unrecorded == 0 and np.all(status[with_beam] == "ok")
     else:
         assert unrecorded > 0 and np.all(status[with_beam] == "ok")   # judged on the decay alone
+
+
+def test_a_lost_first_set_point_update_is_read_with_a_get_and_the_cavity_controlled(station, running, until,
+                                                                                    monkeypatch, caplog):
+    # p4p's client can lose a subscription's first update ("Lost Subscription update"); a set
+    # point that does not change sends no other, and its cavity would never be controlled
+    original = StationService._on_readback
+    dropped = []
+
+    def losing(self, cavity):
+        callback = original(self, cavity)
+
+        def first_lost(value):
+            if cavity == 0 and not dropped and not isinstance(value, Exception):
+                dropped.append(value)
+                return
+            callback(value)
+        return first_lost
+
+    monkeypatch.setattr(StationService, "_on_readback", losing)
+    service = StationService(PREFIX, service_config(station), mode="control", client_conf=station.conf, isolate=True)
+    with caplog.at_level("WARNING", logger="socc.service"), running(service):
+        service.ready.wait(120)
+        until(lambda: any(c == 0 for c, _, _ in station.writes), timeout=90, what="a write to the first cavity")
+    assert dropped
+    assert any("C1:SP" in r.getMessage() and "read with a get" in r.getMessage() for r in caplog.records)

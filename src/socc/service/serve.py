@@ -109,6 +109,9 @@ class StationService:
         self.engine = None
         self._subscriptions = []
         self._threads = []
+        self._fetching = threading.Event()   # a get of set points nobody has seen is under way
+        self._unseen_since = None           # when cavities without a set-point readback were first noticed
+        self._fetched_note = set()          # cavities already logged as fetched by a get
 
     # -- start-up ---------------------------------------------------------------------------
     def _get(self, name, timeout):
@@ -259,6 +262,43 @@ class StationService:
             self.parts.put((name, part, cavity, stamp["userTag"], seconds, value["value"], now))
         return callback
 
+    def _check_readbacks(self, now, grace=2.0):
+        """A cavity whose ``SP`` never sent a value is never controlled, silently: p4p's client
+        can lose a subscription's first update (its ``Subscription._event`` runs before the
+        subscription is stored: "Lost Subscription update"), and a set point that does not change
+        sends no other. After ``grace`` seconds such set points are read with a get, in a thread,
+        again every heartbeat until they come; each is logged once."""
+        if self.vector_sum or self.engine is None:
+            return
+        unseen = [c for c in range(self.engine.n) if not np.isfinite(self.engine.readback[c])]
+        if not unseen:
+            self._unseen_since = None
+            return
+        if self._unseen_since is None:
+            self._unseen_since = now
+        if now - self._unseen_since < grace or self._fetching.is_set():
+            return
+        self._fetching.set()
+        names = [self.config.cavities[c] for c in unseen]
+        pvs = [self.config.channels.pv("setpoint", self.prefix, name) for name in names]
+
+        def fetch():
+            try:
+                values = self.context.get(pvs, timeout=2.0, throw=False)
+                for c, name, pv, value in zip(unseen, names, pvs, values):
+                    if isinstance(value, Exception) or value["alarm.severity"] >= 3:
+                        continue
+                    if name not in self._fetched_note:
+                        self._fetched_note.add(name)
+                        _log.warning("no update from %s since subscribing: its set point was read with a get", pv)
+                    self.commands.put(("readback", (c, self.config.channels.setpoint_in(value["value"]))))
+            except Exception:  # the station may be away: the next heartbeat tries again
+                _log.debug("set-point get failed", exc_info=True)
+            finally:
+                self._fetching.clear()
+
+        threading.Thread(target=fetch, name="socc-readback-get", daemon=True).start()
+
     def _on_readback(self, cavity):
         def callback(value):
             if not isinstance(value, Exception) and value["alarm.severity"] < 3:
@@ -365,6 +405,7 @@ class StationService:
                 beat = now
                 self.heartbeat += 1
                 self.pvs.post_heartbeat(self.heartbeat)
+                self._check_readbacks(now)
             if now - saved >= 60.0:
                 saved = now
                 self.save_state()
