@@ -1,6 +1,6 @@
 """Per-pulse precision of the half-bandwidth and detuning estimators, peers in the same run.
 
-Run: python benchmarks/bench_precision.py      (about a minute)
+Run: python benchmarks/bench_precision.py      (seconds)
 
 The setting of issue 17: 8 cavities, 50 reference pulses then 40 measured ones, probe and forward
 noise 1e-3 of full scale, static detuning up to 40 Hz and 3 Hz rms microphonics, Lorentz force
