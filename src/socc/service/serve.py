@@ -141,6 +141,9 @@ class StationService:
             except Exception:
                 kind = "vector-sum"
         self.vector_sum = kind == "vector-sum"
+        if self.vector_sum and self.mode != "monitor":
+            _log.warning("station %s is a vector-sum station ({P}SP): socc decides and publishes every pulse, but "
+                         "has no station-level SOCC law yet, so mode %s writes no set point", self.prefix, self.mode)
         try:
             self._get(channels.pv("beam_current", self.prefix), 0.5)
             self.has_beam = True
