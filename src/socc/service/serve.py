@@ -466,8 +466,11 @@ class StationService:
         self.stopping.set()
 
     def _shutdown(self):
-        for subscription in self._subscriptions:
-            subscription.close()
+        # The subscriptions end with the context (closed last): p4p's Context.close stops its
+        # callback workers first, then cancels every operation. Closing each Subscription while a
+        # worker pops it can deadlock: the pop may drop the subscription's last reference with the
+        # GIL held, and its destructor waits for the client's event thread, which waits for the
+        # GIL (seen with p4p 4.3.0 / pvxs 1.5 in the test suite).
         self._subscriptions = []
         self.writes.put(None)
         for thread in self._threads:
