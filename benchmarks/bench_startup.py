@@ -132,6 +132,13 @@ def main():
               "| kernel | compile time |", "| --- | ---: |"]
     top = sorted(kernels.items(), key=lambda kv: -kv[1])[:12]
     lines += [f"| `{name}` | {seconds:.1f} s |" for name, seconds in top]
+    lines += ["", "Where the first run's time goes: numba compiles each kernel function it meets (type inference and "
+              "LLVM), 0.3-1 s per function for socc's ~35 detection functions whatever their size; numba's "
+              "`parallel=True` added ~5 s per kernel and is gone (thread runs, `socc/_threads.py`), scikit-learn "
+              "and scipy.linalg are no longer imported by every command. Below ~10 s for the first detect numba "
+              "cannot go on this CPU; the way there is an ahead-of-time compiled extension for the per-pulse "
+              "kernels (C++ or Cython, wheels from cibuildwheel), with the numba code kept as the reference "
+              "it is pinned to in the tests: proposed, not built."]
     body = "\n".join(lines)
     print(body)
     write_section("bench_startup", body)

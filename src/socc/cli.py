@@ -107,7 +107,8 @@ def cmd_simulate(args) -> int:
         config, scenario, chunks = _simulate_chunks(args)
         events = None if args.no_events else (
             lambda: [(index, config.names[c], kind) for index, c, kind in scenario.events])
-        n = record(chunks, output, overwrite=args.overwrite, progress=bar.update, events=events)
+        n = record(chunks, output, overwrite=args.overwrite, progress=bar.update, events=events,
+                   compression=args.compression)
     extra = f", {len(scenario.events)} operator events" if scenario.events and not args.no_events else ""
     print(f"wrote {n} pulses x {config.n_cavities} cavities ({args.scenario}, seed {args.seed}{extra}) to {output}")
     return EXIT_OK
@@ -466,6 +467,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="do not record the operator events (coupler moves) in /events")
     sim.add_argument("-o", "--output", required=True, help="archive to write (.h5)")
     sim.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    sim.add_argument("--compression", choices=("gzip", "blosc", "zstd"), default=None,
+                     help="compress the waveforms: gzip (any HDF5 reader), blosc (LZ4) or zstd (Blosc2), the last "
+                          "two with hdf5plugin (docs/benchmarks.md: ratios and speeds)")
     sim.set_defaults(func=cmd_simulate)
 
     info = sub.add_parser("info", help="describe a pulse archive")

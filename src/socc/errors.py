@@ -12,6 +12,7 @@ __all__ = [
     "PulseShapeError",
     "PulseValueError",
     "ArchiveFormatError",
+    "MissingDependencyError",
     "NotFittedError",
     "IdentificationError",
     "PhysicsWarning",
@@ -33,6 +34,10 @@ class PulseValueError(SoccError, ValueError):
 
 class ArchiveFormatError(SoccError, OSError):
     """An HDF5 file that does not follow the pulse-archive contract (version 1)."""
+
+
+class MissingDependencyError(SoccError, ImportError):
+    """An optional package a requested feature needs is not installed (the message says which)."""
 
 
 class NotFittedError(SoccError, RuntimeError):

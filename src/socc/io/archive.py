@@ -50,7 +50,9 @@ class ArchiveWriter(FileOwner):
     chunk_pulses : int
         Pulses per HDF5 chunk (1 to 64, the sample axis is never split).
     compression : str, optional
-        ``"gzip"``, or ``"blosc"`` (needs hdf5plugin).
+        ``"gzip"`` (level 4, byte shuffle: any HDF5 reader), ``"blosc"`` (Blosc LZ4, byte
+        shuffle) or ``"zstd"`` (Blosc2 Zstandard, byte shuffle); the last two need hdf5plugin,
+        imported, to write and to read. Ratios and speeds: docs/benchmarks.md (bench_archive).
     decisions : bool
         Create the optional group `/decisions` (socc's addition: ``alarm`` int8, ``score``
         float64, ``status`` str, per pulse and cavity), for closed-loop runs.
@@ -221,18 +223,44 @@ class ArchiveWriter(FileOwner):
         self.close(complete=exc_type is None)
 
 
+_FILTER_NAMES = {1: "gzip", 2: "shuffle", 3: "fletcher32", 4: "szip", 32001: "Blosc", 32026: "Blosc2", 32015: "Zstandard", 32004: "LZ4", 307: "bzip2", 32008: "bitshuffle"}
+
+
+def _load_filters():
+    """Register hdf5plugin's filters (Blosc, Blosc2, Zstandard, ...) when it is installed, so that
+    archives compressed with them read like any other."""
+    try:
+        import hdf5plugin  # noqa: F401
+    except ImportError:
+        pass
+
+
+def _missing_filter(dataset):
+    """The name of a filter ``dataset`` needs that this HDF5 library cannot apply, or None."""
+    plist = dataset.id.get_create_plist()
+    for index in range(plist.get_nfilters()):
+        code = plist.get_filter(index)[0]
+        if not h5py.h5z.filter_avail(code):
+            return f"{_FILTER_NAMES.get(code, 'filter')} (HDF5 filter {code})"
+    return None
+
+
 def _compression(name):
     if name is None:
         return {}
     if name == "gzip":
         return {"compression": "gzip", "compression_opts": 4, "shuffle": True}
-    if name == "blosc":
+    if name in ("blosc", "zstd"):
         try:
             import hdf5plugin
         except ImportError:
-            raise ImportError("Blosc compression needs hdf5plugin: pip install hdf5plugin") from None
-        return dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
-    raise ValueError(f"compression must be None, 'gzip' or 'blosc', got {name!r}")
+            from ..errors import MissingDependencyError
+
+            raise MissingDependencyError(f"{name} compression needs hdf5plugin: pip install hdf5plugin") from None
+        if name == "blosc":
+            return dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
+        return dict(hdf5plugin.Blosc2(cname="zstd", clevel=5, filters=hdf5plugin.Blosc2.SHUFFLE))
+    raise ValueError(f"compression must be None, 'gzip', 'blosc' or 'zstd', got {name!r}")
 
 
 # -- reading ---------------------------------------------------------------------------------
@@ -267,6 +295,7 @@ class _Archive(FileOwner):
         self.path = Path(path)
         if not self.path.exists():
             raise ArchiveFormatError(f"{self.path}: no such file")
+        _load_filters()
         try:
             self._file = h5py.File(self.path, "r")
         except OSError as error:
@@ -290,6 +319,12 @@ class _Archive(FileOwner):
 
     def _validate(self) -> ArchiveInfo:
         f = self._file
+        for name in ("probe", "forward", "reflected", "beam_current"):
+            if isinstance(f.get(name), h5py.Dataset):
+                missing = _missing_filter(f[name])
+                if missing is not None:
+                    self._fail(f"dataset '{name}' is compressed with {missing}, which this installation cannot "
+                               "read: pip install hdf5plugin")
         attrs = f.attrs
         fmt = _text(attrs.get("format"))
         if fmt != FORMAT:
