@@ -64,9 +64,20 @@ def test_serial_many_archives_give_the_single_archive_tables_and_name_a_broken_o
 
 def test_a_local_cluster_of_two_workers_gives_identical_tables(archives, tmp_path):
     folder, paths, single = archives
+    before = dict(os.environ)
     result = detect_many(paths, tmp_path / "out", workers=2)
     assert result.ok and len(result.done) == len(paths)
     _same_tables(tmp_path / "out", single, paths)
+    # dask's nannies write their pre-spawn variables into this process: undone (numba refuses to
+    # compile once NUMBA_NUM_THREADS changes under it)
+    assert dict(os.environ) == before
+
+
+def test_workers_run_one_kernel_thread_each():
+    from socc.scale import _client
+
+    with _client(1, None, False) as client:
+        assert set(client.run(lambda: os.environ.get("NUMBA_NUM_THREADS")).values()) == {"1"}
 
 
 def test_evaluate_many_sums_what_each_archive_scores(archives, tmp_path):

@@ -153,9 +153,11 @@ def _client(workers, scheduler, verbose):
         with Client(scheduler, timeout="30s") as client:
             yield client
         return
-    # one compiled-kernel thread per worker process, set before numba starts in it
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.NUMBA_NUM_THREADS": 1,
-                          "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 1 << 30,
+    # one compiled-kernel thread per worker process, set in the worker before numba starts there
+    # ("environ", not "pre-spawn-environ": the nanny writes the latter into *this* process's
+    # environment, and numba refuses to compile once NUMBA_NUM_THREADS changes under it)
+    saved = dict(os.environ)
+    with dask.config.set({"distributed.nanny.environ.NUMBA_NUM_THREADS": 1,
                           "distributed.worker.profile.enabled": False,   # its sampling thread takes the GIL
                           "distributed.worker.daemon": False}):
         cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
@@ -165,6 +167,9 @@ def _client(workers, scheduler, verbose):
                 yield client
         finally:
             cluster.close()
+            # dask's own pre-spawn variables (OMP_NUM_THREADS, MALLOC_TRIM_THRESHOLD_, ...) too
+            os.environ.clear()
+            os.environ.update(saved)
 
 
 def _run(tasks, client, progress, retries=2):
