@@ -25,22 +25,9 @@ from pathlib import Path
 import numpy as np
 from _report import write_section
 
+from socc.service.loopback import free_port, loopback_environment
+
 PREFIX = "BENCH:A1:"
-
-
-def _port(kind=socket.SOCK_STREAM):
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _environment(server_port, broadcast):
-    env = {k: v for k, v in os.environ.items() if not k.startswith("EPICS_")}
-    env.update({"EPICS_PVA_ADDR_LIST": "127.0.0.1", "EPICS_PVA_AUTO_ADDR_LIST": "NO",
-                "EPICS_PVA_BROADCAST_PORT": str(broadcast), "EPICS_PVAS_BROADCAST_PORT": str(broadcast),
-                "EPICS_PVAS_INTF_ADDR_LIST": "127.0.0.1", "EPICS_PVAS_SERVER_PORT": str(server_port),
-                "EPICS_PVAS_BEACON_ADDR_LIST": "127.0.0.1", "EPICS_PVAS_AUTO_BEACON_ADDR_LIST": "NO"})
-    return env
 
 
 def _stopped(process, name, work, timeout=60.0):
@@ -69,8 +56,8 @@ def main(argv=None):
                         help="let the IOC and the service share the cores (default: one core each)")
     args = parser.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="socc-bench-service-"))
-    broadcast = _port(socket.SOCK_DGRAM)
-    ioc_env, serve_env = _environment(_port(), broadcast), _environment(_port(), broadcast)
+    broadcast = free_port(socket.SOCK_DGRAM)
+    ioc_env, serve_env = loopback_environment(free_port(), broadcast), loopback_environment(free_port(), broadcast)
     config, truth = work / "station.toml", work / "truth.h5"
     ioc = subprocess.Popen([sys.executable, "-m", "socc.cli", "ioc", "--prefix", PREFIX, "--cavities",
                             str(args.cavities), "--seed", str(args.seed), "--write-config", str(config),
@@ -88,7 +75,7 @@ def main(argv=None):
         psutil.Process(ioc.pid).cpu_affinity([0])
         service.cpu_affinity([1])   # the recorder process it starts inherits it (and runs niced)
     latencies, state = [], {"value": "starting", "missed": 0}
-    client_env = _environment(_port(), broadcast)
+    client_env = loopback_environment(free_port(), broadcast)
     with Context("pva", conf={k: v for k, v in client_env.items() if k.startswith("EPICS_PVA_")}, useenv=False) as ctx:
         def on_latency(value):
             if getattr(value, "raw", None) is not None and state["value"] == "running":

@@ -195,7 +195,7 @@ def cmd_demo(args) -> int:
                  path=out / "trend.png")
     print("\n".join(lines))
     size = archive.stat().st_size
-    what = ("every pulse's waveforms" if args.full_waveforms else
+    what = ("every pulse's waveforms" if args.full_waveforms or kept == len(pulse_id) else
             f"the waveforms of {kept} of {len(pulse_id)} pulses: every cavity's first detection, alarms and faults, "
             "evenly spaced context pulses; --full-waveforms keeps all")
     total = sum(p.stat().st_size for p in out.iterdir() if p.is_file())

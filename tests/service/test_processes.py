@@ -1,6 +1,5 @@
 """socc ioc and socc serve as processes on loopback: SIGTERM stops them cleanly (exit 0)."""
 
-import os
 import signal
 import socket
 import subprocess
@@ -9,27 +8,14 @@ import time
 
 import pytest
 
+from socc.service.loopback import free_port, loopback_environment
+
 pytest.importorskip("p4p", reason="p4p (PV Access) is needed for the service tests")
 
 
-def _free_port(kind=socket.SOCK_STREAM):
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _environment(server_port, broadcast_port):
-    env = {k: v for k, v in os.environ.items() if not k.startswith("EPICS_")}
-    env.update({"EPICS_PVA_ADDR_LIST": "127.0.0.1", "EPICS_PVA_AUTO_ADDR_LIST": "NO",
-                "EPICS_PVA_BROADCAST_PORT": str(broadcast_port), "EPICS_PVAS_BROADCAST_PORT": str(broadcast_port),
-                "EPICS_PVAS_INTF_ADDR_LIST": "127.0.0.1", "EPICS_PVAS_SERVER_PORT": str(server_port),
-                "EPICS_PVAS_BEACON_ADDR_LIST": "127.0.0.1", "EPICS_PVAS_AUTO_BEACON_ADDR_LIST": "NO"})
-    return env
-
-
 def test_sigterm_stops_serve_and_ioc_with_exit_0_and_closed_archives(tmp_path):
-    broadcast = _free_port(socket.SOCK_DGRAM)
-    ioc_env, serve_env = _environment(_free_port(), broadcast), _environment(_free_port(), broadcast)
+    broadcast = free_port(socket.SOCK_DGRAM)
+    ioc_env, serve_env = loopback_environment(free_port(), broadcast), loopback_environment(free_port(), broadcast)
     config = tmp_path / "station.toml"
     ioc = subprocess.Popen([sys.executable, "-m", "socc.cli", "ioc", "--prefix", "PROC:A1:", "--cavities", "2",
                             "--rate", "20", "--write-config", str(config), "--truth", str(tmp_path / "truth.h5")],

@@ -1,5 +1,6 @@
 """socc serve against socc ioc on isolated loopback servers (p4p), as the contract says."""
 
+import contextlib
 import json
 
 import numpy as np
@@ -141,6 +142,20 @@ def test_a_channel_that_never_arrives_gives_missing_for_its_cavity_only(running,
                 assert int(client.get(PREFIX + "SOCC:MISSED")) == 0  # the other cavities were decided
 
 
+@contextlib.contextmanager
+def _served_replay(running, source, recorded):
+    """A paused replay of ``source`` and socc serve (monitor mode, 20 reference pulses) recording
+    into ``recorded``, both running, the service ready: yields ``(replay, service)``."""
+    replay = ReplayIOC(PREFIX, source, rate=40.0, isolate=True, paused=True)
+    with running(replay):
+        replay.started.wait(10)
+        config = service_config(replay, limits={}, detector={"reference_pulses": 20})
+        service = StationService(PREFIX, config, client_conf=replay.conf, isolate=True, archive=recorded)
+        with running(service):
+            service.ready.wait(120)
+            yield replay, service
+
+
 def test_replaying_an_archive_through_serve_decides_as_the_archive_tools(running, until, tmp_path):
     """Identical decisions on the same pulses: served (monitor mode, recorded with --archive)
     and judged from the file by Detector.update, as socc detect does."""
@@ -151,17 +166,11 @@ def test_replaying_an_archive_through_serve_decides_as_the_archive_tools(running
     source = tmp_path / "source.h5"
     assert main(["simulate", "--cavities", "2", "--pulses", "90", "--seed", "12", "--scenario", "quench-ramp",
                  "-o", str(source)]) == 0
-    replay = ReplayIOC(PREFIX, source, rate=40.0, isolate=True, paused=True)
     recorded = tmp_path / "recorded"
-    with running(replay):
-        replay.started.wait(10)
-        config = service_config(replay, limits={}, detector={"reference_pulses": 20})
-        service = StationService(PREFIX, config, client_conf=replay.conf, isolate=True, archive=recorded)
-        with running(service):
-            service.ready.wait(120)
-            replay.resumed.set()
-            until(lambda: replay.served >= 90, timeout=60, what="the replay")
-            until(lambda: service.assembler.handed >= 90 - 1, timeout=10, what="every pulse decided")
+    with _served_replay(running, source, recorded) as (replay, service):
+        replay.resumed.set()
+        until(lambda: replay.served >= 90, timeout=60, what="the replay")
+        until(lambda: service.assembler.handed >= 90 - 1, timeout=10, what="every pulse decided")
     files = sorted(recorded.glob("*.h5"))
     assert files and not list(recorded.glob("*.partial"))
     batch, _ = read_archive(source)
@@ -189,19 +198,13 @@ def test_beam_current_is_subscribed_recorded_and_an_unpublished_beam_is_said(run
     source = tmp_path / "beam.h5"
     argv = ["simulate", "--cavities", "3", "--pulses", "130", "--seed", "21", "--scenario", "beam", "-o", str(source)]
     assert main(argv + ([] if publish else ["--no-beam-current"])) == 0
-    replay = ReplayIOC(PREFIX, source, rate=40.0, isolate=True, paused=True)
     recorded = tmp_path / "recorded"
-    with running(replay):
-        replay.started.wait(10)
-        config = service_config(replay, limits={}, detector={"reference_pulses": 20})
-        service = StationService(PREFIX, config, client_conf=replay.conf, isolate=True, archive=recorded)
-        with running(service):
-            service.ready.wait(120)
-            assert service.has_beam == publish
-            replay.resumed.set()
-            until(lambda: replay.served >= 130, timeout=60, what="the replay")
-            until(lambda: service.assembler.handed >= 129, timeout=10, what="every pulse decided")
-            unrecorded = service.engine.unrecorded_beam
+    with _served_replay(running, source, recorded) as (replay, service):
+        assert service.has_beam == publish
+        replay.resumed.set()
+        until(lambda: replay.served >= 130, timeout=60, what="the replay")
+        until(lambda: service.assembler.handed >= 129, timeout=10, what="every pulse decided")
+        unrecorded = service.engine.unrecorded_beam
     with open_archive(source) as archive:
         beam_ma = archive.truth().beam_ma
         pulse_ids = archive.file["pulse_id"][()]

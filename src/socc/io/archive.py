@@ -226,13 +226,15 @@ class ArchiveWriter(FileOwner):
 _FILTER_NAMES = {1: "gzip", 2: "shuffle", 3: "fletcher32", 4: "szip", 32001: "Blosc", 32026: "Blosc2", 32015: "Zstandard", 32004: "LZ4", 307: "bzip2", 32008: "bitshuffle"}
 
 
-def _load_filters():
-    """Register hdf5plugin's filters (Blosc, Blosc2, Zstandard, ...) when it is installed, so that
-    archives compressed with them read like any other."""
+def _load_filters() -> bool:
+    """Register hdf5plugin's filters (Blosc, Blosc2, Zstandard, ...) if it is installed, so that
+    archives compressed with them read like any other; False when it is not. Called only for an
+    archive that needs a filter HDF5 lacks (the import costs some 30 ms)."""
     try:
         import hdf5plugin  # noqa: F401
     except ImportError:
-        pass
+        return False
+    return True
 
 
 def _missing_filter(dataset):
@@ -295,7 +297,6 @@ class _Archive(FileOwner):
         self.path = Path(path)
         if not self.path.exists():
             raise ArchiveFormatError(f"{self.path}: no such file")
-        _load_filters()
         try:
             self._file = h5py.File(self.path, "r")
         except OSError as error:
@@ -322,6 +323,8 @@ class _Archive(FileOwner):
         for name in ("probe", "forward", "reflected", "beam_current"):
             if isinstance(f.get(name), h5py.Dataset):
                 missing = _missing_filter(f[name])
+                if missing is not None and _load_filters():
+                    missing = _missing_filter(f[name])
                 if missing is not None:
                     self._fail(f"dataset '{name}' is compressed with {missing}, which this installation cannot "
                                "read: pip install hdf5plugin")

@@ -91,9 +91,10 @@ class ServicePVs:
             value = self._values[id(pv)] = pv.current().raw if hasattr(pv.current(), "raw") else pv.current()
         return value
 
-    def _post(self, pv, code, value, when, severity=NO_ALARM):
+    def _post(self, pv, code, value, when, severity=NO_ALARM, field="value"):
+        """Post ``value`` into ``field`` (``"value.index"`` for an NTEnum) with the pulse's stamp."""
         V = self._value(pv)
-        V["value"] = value
+        V[field] = value
         V["timeStamp.secondsPastEpoch"] = when["secondsPastEpoch"]
         V["timeStamp.nanoseconds"] = when["nanoseconds"]
         V["timeStamp.userTag"] = when["userTag"]
@@ -101,13 +102,7 @@ class ServicePVs:
         pv.post(V)
 
     def _post_enum(self, pv, index, when, severity=NO_ALARM):
-        V = self._value(pv)
-        V["value.index"] = index
-        V["timeStamp.secondsPastEpoch"] = when["secondsPastEpoch"]
-        V["timeStamp.nanoseconds"] = when["nanoseconds"]
-        V["timeStamp.userTag"] = when["userTag"]
-        V["alarm.severity"] = severity
-        pv.post(V)
+        self._post(pv, "enum", index, when, severity, field="value.index")
 
     def post_pulse(self, result, missed: int, latency_ms: float | None = None, station_setpoint=None) -> None:
         """Post every cavity's decision and the station's counters for one decided pulse."""
