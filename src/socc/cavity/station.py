@@ -74,6 +74,7 @@ class StationConfig:
     beam_length: float = 600e-6
     beam_phase_deg: float = 0.0
     beam_compensation: float = 0.95
+    power_ratio: np.ndarray | None = None
 
     def __post_init__(self):
         n = np.asarray(self.quench_limit).size
@@ -102,6 +103,11 @@ class StationConfig:
                                   f"and beam_compensation ({self.beam_compensation}) in [0, 1.5]")
         if not np.isfinite(self.beam_phase_deg):
             raise PulseValueError(f"beam_phase_deg must be finite, got {self.beam_phase_deg!r}")
+        if self.power_ratio is not None:
+            ratio = np.atleast_1d(np.asarray(self.power_ratio, float))
+            if ratio.shape != (n,) or not np.all(np.isfinite(ratio)) or np.any(ratio <= 0):
+                raise PulseValueError(f"StationConfig.power_ratio needs {n} positive finite values, got {self.power_ratio!r}")
+            object.__setattr__(self, "power_ratio", ratio / ratio.mean())
         names = tuple(self.names) or tuple(f"C{i % 8 + 1}.M{i // 8 + 1}" for i in range(n))
         if len(names) != n or len(set(names)) != n:
             raise PulseValueError(f"StationConfig.names needs {n} unique names, got {names}")
@@ -111,29 +117,51 @@ class StationConfig:
     def n_cavities(self) -> int:
         return self.quench_limit.size
 
+    @property
+    def vector_sum(self) -> bool:
+        """True for a station whose one input is the vector-sum set point (a fixed waveguide
+        distribution, ``power_ratio``); False for one RF source per cavity."""
+        return self.power_ratio is not None
+
+    @property
+    def station_type(self) -> str:
+        return "vector-sum" if self.vector_sum else "per-cavity"
+
     @classmethod
     def tesla(cls, n_cavities: int = 8, rng: np.random.Generator | None = None, *,
-              quench_limit=None, limit_range=(22.0, 32.0), tuner_offset_hz: float = 10.0, **changes):
+              quench_limit=None, limit_range=(22.0, 32.0), tuner_offset_hz: float = 10.0,
+              station_type: str = "per-cavity", distribution_error: float = 0.05, **changes):
         """An XFEL-like station with cavity-to-cavity spreads drawn from ``rng``.
 
         Quench limits uniform in ``limit_range`` MV/m (XFEL vertical tests: 20-40 MV/m),
         Q0 log-uniform in 1e10-2.5e10, Qext 4.6e6 +/- 3 %, static tuner offsets uniform
         within +/- ``tuner_offset_hz``, Lorentz-force constants +/- 15 %.
+
+        ``station_type="vector-sum"`` gives the European XFEL arrangement: one klystron, a fixed
+        waveguide distribution whose power ratios were set at installation so that each
+        cavity's field follows its tested limit, known to +/- ``distribution_error`` (field
+        ratios ``limit * (1 + u)``, ``u`` uniform within that error; power goes with the field
+        squared). Other ratios: pass ``power_ratio``.
         """
+        if station_type not in ("per-cavity", "vector-sum"):
+            raise PulseValueError(f"station_type must be 'per-cavity' or 'vector-sum', got {station_type!r}")
         if not isinstance(n_cavities, (int, np.integer)) or not 1 <= n_cavities <= 64:
             raise PulseValueError(f"n_cavities must be an integer from 1 to 64, got {n_cavities!r}")
         rng = np.random.default_rng(0) if rng is None else rng
         if quench_limit is None:
             quench_limit = rng.uniform(*limit_range, n_cavities)
         cavity = changes.get("cavity", TESLA)
-        return cls(
+        drawn = dict(
             quench_limit=np.broadcast_to(np.asarray(quench_limit, float), (n_cavities,)).copy(),
             intrinsic_q=10 ** rng.uniform(10.0, np.log10(2.5e10), n_cavities),
             external_q=cavity.external_q * (1.0 + 0.03 * rng.uniform(-1, 1, n_cavities)),
             tuner_offset_hz=rng.uniform(-tuner_offset_hz, tuner_offset_hz, n_cavities),
             lorentz_scale=1.0 + 0.15 * rng.uniform(-1, 1, n_cavities),
-            **changes,
         )
+        if station_type == "vector-sum" and changes.get("power_ratio") is None:
+            field = drawn["quench_limit"] * (1.0 + distribution_error * rng.uniform(-1, 1, n_cavities))
+            changes["power_ratio"] = (field / field.mean()) ** 2
+        return cls(**drawn, **changes)
 
 
 @dataclass
@@ -154,6 +182,7 @@ class PulseRecord:
     timestamp: float = 0.0
     beam_current: np.ndarray | None = None   # (n_samples,) mA, None without beam
     external_q: np.ndarray | None = None     # (n_cavities,) during the pulse
+    station_setpoint: float | None = None    # vector-sum set point, MV/m (vector-sum stations)
 
 
 @dataclass
@@ -249,6 +278,25 @@ class Station:
         self._rate = self._ext + self._w0 / (2.0 * self.config.intrinsic_q)
         self._unit_envelope = self._envelope(np.ones(self.config.n_cavities))
 
+    def field_share(self, in_service=None) -> np.ndarray:
+        """Vector-sum stations: each cavity's flattop field per unit vector-sum set point, on
+        resonance and in steady state, for the cavities ``in_service`` (default: those not
+        interlocked; the others get 0).
+
+        The forward wave of cavity ``c`` (field units, ``V = 2 V_for`` on resonance for
+        ``Q0 >> Qext``) goes with ``sqrt(P_c Qext_c)``: ``gain_c = sqrt(p_c Qext_c / Qext_design) /
+        (1 + Qext_c/Q0_c)``. The vector sum is the mean of the cavities in it, so
+        ``share_c = gain_c / mean(gain of those in service)``: taking a cavity out raises the others.
+        """
+        if not self.config.vector_sum:
+            raise PulseValueError("field_share is for vector-sum stations (StationConfig.power_ratio)")
+        active = (self.state.interlock == 0) if in_service is None else np.asarray(in_service, bool)
+        gain = np.sqrt(self.config.power_ratio * self.couplers.external_q / self.config.cavity.external_q)
+        gain = gain * self._ext / self._rate
+        if not active.any():
+            return np.zeros_like(gain)
+        return np.where(active, gain / gain[active].mean(), 0.0)
+
     # -- tables ---------------------------------------------------------------------------
     def _envelope(self, amplitude):
         """Nominal field envelope (n_cav, n_samples) of cavities filled to ``amplitude``."""
@@ -278,9 +326,11 @@ class Station:
 
         Parameters
         ----------
-        setpoint : array_like, shape (n_cavities,)
+        setpoint : array_like, shape (n_cavities,), or float
             Flattop gradient requested for each cavity, MV/m (set through the waveguide
-            distribution; the vector sum follows their mean).
+            distribution; the vector sum follows their mean). On a vector-sum station
+            (``config.vector_sum``) the one vector-sum set point, MV/m: the distribution is
+            fixed, each cavity gets its :meth:`field_share` of it.
         faults : sequence of Fault
             Faults injected into this pulse.
         rf_on : bool
@@ -300,8 +350,17 @@ class Station:
         """
         config, timing, state = self.config, self.config.timing, self.state
         n, n_s = config.n_cavities, timing.n_samples
+        station_setpoint = None
+        if config.vector_sum:
+            value = np.asarray(setpoint, float).reshape(-1)
+            if value.shape != (1,):
+                raise PulseValueError(f"a vector-sum station takes one set point (the vector sum's), got shape "
+                                      f"{np.shape(setpoint)}")
+            if not np.isfinite(value[0]) or value[0] < 0:
+                raise PulseValueError(f"the vector-sum set point must be finite and >= 0 MV/m, got {value[0]}")
+            station_setpoint = float(value[0])
         setpoint = np.asarray(setpoint, float).reshape(-1)
-        if setpoint.shape != (n,):
+        if station_setpoint is None and setpoint.shape != (n,):
             raise PulseValueError(f"setpoint has shape {setpoint.shape}, expected ({n},)")
         if not np.all(np.isfinite(setpoint)) or np.any(setpoint < 0):
             raise PulseValueError(f"setpoint must be finite and >= 0 MV/m, got {setpoint}")
@@ -312,6 +371,8 @@ class Station:
         self._set_coupling()
         beam_current = self.beam_waveform(beam)
         in_service = state.interlock == 0
+        if station_setpoint is not None:
+            setpoint = station_setpoint * self.field_share(in_service)
         active = in_service & (setpoint > 0)
         mean_target = float(np.mean(setpoint[active])) if np.any(active) else 0.0
         rf_on = bool(rf_on) and mean_target > 0
@@ -424,5 +485,5 @@ class Station:
             fault=fault_names, in_service=in_service,
             pulse_index=index, timestamp=self.start_time + index / timing.repetition_rate_hz,
             beam_current=beam_current if np.any(beam_current > 0) else None,
-            external_q=self.couplers.external_q.copy(),
+            external_q=self.couplers.external_q.copy(), station_setpoint=station_setpoint,
         )
