@@ -90,7 +90,7 @@ def _simulate_chunks(args, progress=None):
     from .cavity.scenarios import make_scenario, simulate
 
     rng = np.random.default_rng(args.seed)
-    config, scenario = make_scenario(args.scenario, args.cavities, rng,
+    config, scenario = make_scenario(args.scenario, args.cavities, rng, station_type=args.station,
                                      timing=PulseTiming(sample_rate_hz=args.sample_rate))
     station = Station(config, rng)
     chunks = simulate(scenario, station, args.pulses, chunk=16)
@@ -159,6 +159,7 @@ def cmd_info(args) -> int:
     return EXIT_OK
 
 
+STATION_TYPES = ("per-cavity", "vector-sum")
 DEMO_BUDGET = 90e6  # bytes of waveforms in the demo's archive (with the table and figures: under 100 MB)
 
 
@@ -349,11 +350,16 @@ def cmd_run(args) -> int:
 
     output = check_output(args.output, overwrite=args.overwrite, what="archive")
     report = Path(args.report) if args.report else output.with_suffix("").with_name(output.stem + "-report")
-    n_runs = 1 + (2 if args.mode == "operate" and not args.no_baselines else 0)
+    if args.station == "vector-sum" and args.mode != "operate":
+        raise _UsageError("socc run: error: --mode find-limit searches each cavity's limit: it needs --station per-cavity")
+    if args.coupler_loop != "off" and args.station != "vector-sum":
+        raise _UsageError("socc run: error: --coupler-loop is for --station vector-sum")
+    n_runs = 1 + (0 if args.mode != "operate" or args.no_baselines else 1 if args.station == "vector-sum" else 2)
     with _progress(args.pulses * n_runs, f"run ({args.mode})") as bar:
         lines = run_station(args.cavities, args.pulses, seed=args.seed, mode=args.mode, output=output, report=report,
                             limiter_error=args.limiter_error, overwrite=args.overwrite, progress=bar.update,
-                            baselines=() if args.no_baselines or args.mode != "operate" else ("limiter", "walk"))
+                            baselines=() if args.no_baselines or args.mode != "operate" else ("limiter", "walk"),
+                            station_type=args.station, coupler_loop=args.coupler_loop)
     print("\n".join(lines))
     print(f"\nwrote {output} and {report}/")
     return EXIT_OK
@@ -400,7 +406,7 @@ def cmd_ioc(args) -> int:
         return EXIT_OK
     ioc = SimulatedIOC(args.prefix, args.cavities, args.seed, scenario=args.scenario, rate=args.rate,
                        pulses=args.pulses, truth=args.truth, hard_max=args.hard_max,
-                       beam_pv=False if args.no_beam_pv else None)
+                       beam_pv=False if args.no_beam_pv else None, station_type=args.station)
     if args.write_config:
         ioc.write_config(args.write_config)
         print(f"wrote the station configuration for socc serve to {args.write_config}")
@@ -460,6 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--pulses", type=_positive_int, default=100, help="number of RF pulses")
     sim.add_argument("--seed", type=int, default=0, help="random seed (results reproducible by seed)")
     sim.add_argument("--scenario", choices=sorted(SCENARIOS), default="nominal")
+    sim.add_argument("--station", choices=STATION_TYPES, default="per-cavity",
+                     help="per-cavity RF, or one klystron under vector-sum control (European XFEL)")
     sim.add_argument("--sample-rate", type=_sample_rate, default=1e6, help="Hz (1e6 DAQ, 9.03e6 controller)")
     sim.add_argument("--no-beam-current", action="store_true",
                      help="do not record the beam current (a station with beam whose current is not archived)")
@@ -519,6 +527,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--limiter-error", type=_fraction, default=0.05,
                      help="limiter values off the true limits by up to this fraction")
+    run.add_argument("--station", choices=STATION_TYPES, default="per-cavity",
+                     help="per-cavity RF (SOCC per cavity) or a vector-sum station (SOCC on the station set point)")
+    run.add_argument("--coupler-loop", choices=("off", "advise", "on"), default="off",
+                     help="vector-sum stations: the loaded-Q loop that flattens the margins (default off)")
     run.add_argument("--no-baselines", action="store_true", help="skip the fixed-limiter and slow-walk runs")
     run.add_argument("-o", "--output", required=True, help="archive of the run (.h5)")
     run.add_argument("--report", default=None, help="report folder (default: next to the archive)")
@@ -540,6 +552,8 @@ def build_parser() -> argparse.ArgumentParser:
     ioc.add_argument("--cavities", type=_cavity_count, default=8)
     ioc.add_argument("--seed", type=int, default=0)
     ioc.add_argument("--scenario", choices=sorted(SCENARIOS), default="nominal")
+    ioc.add_argument("--station", choices=STATION_TYPES, default="per-cavity",
+                     help="per-cavity set points {P}{C}:SP, or one vector-sum set point {P}SP")
     ioc.add_argument("--rate", type=_rate, default=10.0, help="pulses per second (default 10)")
     ioc.add_argument("--pulses", type=_positive_int, default=None, help="stop after this many pulses")
     ioc.add_argument("--truth", default=None, help="write the simulator's truth of every served pulse (HDF5)")

@@ -159,7 +159,8 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
 
 def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, report=None, limiter_error=0.05,
                 baselines=("limiter", "walk"), overwrite=False, progress=None, limit_range=(22.0, 32.0),
-                reference_pulses=50, waveform_budget=None, table=None):
+                reference_pulses=50, waveform_budget=None, table=None, station_type="per-cavity",
+                coupler_loop="off"):
     """Closed-loop run of a simulated station under SOCC (``mode="operate"``) or the limit
     finder (``"find-limit"``), with the baselines run on the same station (same seed).
 
@@ -171,6 +172,11 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
     (:class:`socc.io.keep.WaveformBudget`: every first alarm of a cavity, alarms and faults, one
     pulse in N); ``table`` (a CSV path) receives every pulse's decisions, set point, flattop field
     and truth (:class:`socc.io.keep.PulseTable`), whatever the archive keeps.
+
+    ``station_type="vector-sum"``: one klystron and a fixed distribution; SOCC acts on the
+    vector-sum set point (:class:`socc.control.StationSOCC`, with the loaded-Q loop in
+    ``coupler_loop`` mode), against the fixed limiter at 90 % of the weakest cavity (the slow
+    walk is a per-cavity policy: not run).
     """
     from .cavity import StationConfig
     from .control import ClosedLoop
@@ -179,12 +185,18 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
 
     if mode not in ("operate", "find-limit"):
         raise ValueError(f"mode must be 'operate' or 'find-limit', got {mode!r}")
+    vector_sum = station_type == "vector-sum"
+    if vector_sum and mode != "operate":
+        raise ValueError("the limit finder searches each cavity's limit: it needs per-cavity RF (station_type='per-cavity')")
+    if vector_sum:
+        baselines = tuple(b for b in baselines if b == "limiter")
 
     def make(policy):
         rng = np.random.default_rng(seed)
-        config = StationConfig.tesla(n_cavities, rng, limit_range=limit_range)
+        config = StationConfig.tesla(n_cavities, rng, limit_range=limit_range, station_type=station_type)
         limiter = config.quench_limit * (1 + rng.uniform(-limiter_error, limiter_error, n_cavities))
-        return config, ClosedLoop(config, rng, policy=policy, limiter=limiter, reference_pulses=reference_pulses)
+        return config, ClosedLoop(config, rng, policy=policy, limiter=limiter, reference_pulses=reference_pulses,
+                                  coupler_loop=coupler_loop if policy == "socc" else "off")
 
     policy = "socc" if mode == "operate" else "find-limit"
     config, loop = make(policy)
@@ -311,11 +323,33 @@ def _sub_result(result, sel):
     return out
 
 
+def _vector_sum_lines(config, loop, arrays, tail, baselines):
+    """The station's view of a vector-sum run: set point, total voltage, the limiting cavity."""
+    length = config.cavity.active_length
+    field = arrays["field"][tail].mean(axis=0)
+    ratio = field / config.quench_limit
+    limiting = int(np.argmax(ratio))
+    total = field.sum() * length
+    lines = ["", f"Vector-sum set point over the last pulses: {np.mean(arrays['station_setpoint'][tail]):.2f} MV/m; "
+             f"station voltage {total:.1f} MV (sum of field x {length:g} m). The limiting cavity, "
+             f"{config.names[limiting]}, runs at {ratio[limiting]:.1%} of its own limit."]
+    for k, v in baselines.items():
+        other = np.array(v.field)[tail].mean(axis=0).sum() * length
+        lines.append(f"Against the {k} (90 % of the weakest cavity's limiter value): {other:.1f} MV, "
+                     f"SOCC gains {total - other:+.1f} MV ({total / other - 1:+.1%}).")
+    law, couplers = loop.station_law, loop.coupler_loop
+    if law is not None and couplers is not None and couplers.mode != "off":
+        lines.append(f"Loaded-Q loop ({couplers.mode}): {len(couplers.audit)} proposals, {couplers.moves} moves; "
+                     f"learnt sensitivity of the flattop field to Qext: {couplers.sensitivity:+.3f}.")
+    return lines
+
+
 def _run_summary(config, loop, baselines, mode, interrupted):
     arrays = loop.result.arrays()
     n = arrays["setpoint"].shape[0]
     true = config.quench_limit
-    lines = [f"# socc run: {config.n_cavities} cavities, {n} controlled pulses ({mode})"
+    kind = "a vector-sum station" if config.vector_sum else "per-cavity RF"
+    lines = [f"# socc run: {config.n_cavities} cavities, {kind}, {n} controlled pulses ({mode})"
              + (" — interrupted" if interrupted else ""), ""]
     if n == 0:
         return lines + ["No controlled pulse was run."]
@@ -341,6 +375,8 @@ def _run_summary(config, loop, baselines, mode, interrupted):
             gain = field.mean() - np.nanmean(v)
             lines.append(f"Against {k}: {np.nanmean(v):.2f} MV/m, SOCC gains {gain:+.2f} MV/m "
                          f"({gain / np.nanmean(v):+.1%}).")
+        if config.vector_sum:
+            lines += _vector_sum_lines(config, loop, arrays, tail, baselines)
     else:
         found = np.array([c.estimate for c in loop.controllers])
         lines += ["| cavity | true limit (MV/m) | found (MV/m) | uncertainty (MV/m) | error |",

@@ -42,7 +42,8 @@ from .couplers import CouplerParameters
 from .faults import random_fault
 from .station import PulseRecord, Station, StationConfig
 
-__all__ = ["Scenario", "SCENARIOS", "make_scenario", "Truth", "simulate", "run_pulse", "records_to_batch"]
+__all__ = ["Scenario", "SCENARIOS", "make_scenario", "Truth", "simulate", "run_pulse", "records_to_batch",
+           "station_plan"]
 
 
 class Scenario:
@@ -317,6 +318,18 @@ def records_to_batch(records, config: StationConfig, first_pulse_id: int = 0, be
     )
 
 
+def station_plan(planned, config: StationConfig) -> np.ndarray:
+    """A scenario's planned set points as the station takes them: per cavity on a per-cavity
+    station; on a vector-sum station, whose one input is the vector sum, their mean over the
+    cavities planned on (shape (1,); a scenario that moves one cavity moves the vector sum by
+    its share, docs/model.md)."""
+    planned = np.asarray(planned, float)
+    if not config.vector_sum or planned.shape == (1,):
+        return planned
+    on = planned > 0
+    return np.array([float(planned[on].mean()) if on.any() else 0.0])
+
+
 def run_pulse(scenario: Scenario, station: Station, index: int, setpoint=None) -> PulseRecord:
     """Pulse ``index`` of ``scenario`` on ``station``: its coupler moves, set points, faults, RF
     and beam; the scenario then sees the result. ``setpoint``, a function of the planned set
@@ -324,6 +337,7 @@ def run_pulse(scenario: Scenario, station: Station, index: int, setpoint=None) -
     for cavity, external_q in scenario.moves(index, station):
         station.couplers.move(cavity, external_q)
     planned, faults, rf_on = scenario.plan(index)
+    planned = station_plan(planned, station.config)
     record = station.step(planned if setpoint is None else setpoint(planned), faults, rf_on,
                           beam=scenario.beam(index), time_scale=scenario.time_scale(),
                           microphonics_hz=scenario.microphonics(index), detuning_hz=scenario.detuning(index))

@@ -11,6 +11,12 @@ of the contract allow it: never above the cavity's hard maximum, never more than
 ``rise_limit`` above the station's read-back set point, never on a pulse whose status is not
 ``ok``, never while learning or ``holding`` (no complete pulse for ``stale_s``:
 :meth:`StationEngine.on_tick`), and not again right after the station refused a write.
+
+On a vector-sum station (``vector_sum=True``: it publishes ``{P}SP`` and no ``{P}{C}:SP``) the
+law is :class:`~socc.control.StationSOCC` on the station's set point, driven by every cavity's
+decision and flattop field (:func:`flattop_field`); the result carries the station set point
+(``{P}SOCC:SETPOINT``) and each cavity's expected field at it (``{P}{C}:SOCC:SETPOINT``), and a
+write of ``{P}SP`` follows the same rules, with every cavity of the vector sum ``ok``.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from ..pulses import PulseBatch
 
 _log = logging.getLogger("socc.serve")
 
-__all__ = ["StationEngine", "PulseResult", "MODES", "STATES", "STATUSES"]
+__all__ = ["StationEngine", "PulseResult", "MODES", "STATES", "STATUSES", "flattop_field"]
 
 MODES = ("monitor", "advise", "control")
 STATES = ("starting", "learning", "running", "holding", "stopped")
@@ -51,6 +57,22 @@ class PulseResult:
     batch: PulseBatch | None = None          # for the archive
     decided: bool = True                     # False: no cavity could be decided (counts as missed)
     unsure: np.ndarray | None = None         # judged on the decay alone (beam not published): never raised
+    station_setpoint: float = float("nan")   # vector-sum stations: the law's station set point
+    station_write: float | None = None       # vector-sum stations: MV/m to write to {P}SP now
+    station_reason: str = ""
+
+
+def flattop_field(probe, level=0.9) -> np.ndarray:
+    """Flattop field of each cavity of one pulse, MV/m: the mean amplitude over the samples
+    at or above ``level`` of the pulse's peak (the fill and the decay are below it). NaN for a
+    cavity without a finite waveform."""
+    amplitude = np.abs(np.asarray(probe))
+    with np.errstate(invalid="ignore"):
+        peak = np.max(np.where(np.isfinite(amplitude), amplitude, -np.inf), axis=-1, keepdims=True)
+        top = np.isfinite(amplitude) & (amplitude >= level * peak) & (peak > 0)
+        count = top.sum(axis=-1)
+        total = np.where(top, amplitude, 0.0).sum(axis=-1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
 def _stack(batches) -> PulseBatch:
@@ -79,9 +101,12 @@ class StationEngine:
         One of :data:`MODES`.
     detector : Detector, optional
         A fitted detector to start from (a restart with saved state); else one is learnt.
+    vector_sum : bool
+        The station's lever is the vector-sum set point ``{P}SP`` (see the module notes).
     """
 
-    def __init__(self, config, sample_rate_hz, f0_hz=1.3e9, *, mode="monitor", detector=None, laws=None):
+    def __init__(self, config, sample_rate_hz, f0_hz=1.3e9, *, mode="monitor", detector=None, laws=None,
+                 vector_sum=False):
         from ..detect import Detector
 
         if mode not in MODES:
@@ -106,6 +131,12 @@ class StationEngine:
         self._refused = np.zeros(self.n, np.int64)     # pulses to wait after a refused write
         self.last_complete = None                      # time of the last complete pulse
         self.shape_errors = 0
+        self.vector_sum = bool(vector_sum)
+        self.station_law = None                        # vector-sum stations: StationSOCC
+        self.station_readback = float("nan")           # the station's {P}SP, MV/m
+        self.station_written = float("nan")
+        self._station_in_flight = 0
+        self._station_refused = 0
         self.unrecorded_beam = 0                       # pulses marked beam-unrecorded
         self._beam_told = -np.inf                      # when that was last logged
         if mode != "monitor":
@@ -123,6 +154,7 @@ class StationEngine:
                 raise ValueError(f"mode {mode!r} needs the tested limit of every cavity ([limits]); missing: {missing}")
             if self.mode == "monitor":
                 self.laws = [None] * self.n  # made from the read-back set points at the next pulse
+                self.station_law = None
         self.mode = mode
 
     def _new_law(self, c):
@@ -150,8 +182,18 @@ class StationEngine:
             self._in_flight[c] = 0
 
     def refused(self, c) -> None:
-        """The station refused the last write to cavity ``c``: do not retry blindly."""
-        self._refused[c] = RETRY_PULSES
+        """The station refused the last write to cavity ``c`` (None: to ``{P}SP``): do not retry blindly."""
+        if c is None:
+            self._station_refused = RETRY_PULSES
+        else:
+            self._refused[c] = RETRY_PULSES
+
+    def set_station_readback(self, value) -> None:
+        """The station's vector-sum set point (its ``{P}SP`` PV), MV/m."""
+        self.station_readback = float(value)
+        if np.isfinite(self.station_written) and abs(self.station_readback - self.station_written) <= 1e-6:
+            self.station_written = float("nan")
+            self._station_in_flight = 0
 
     def relearn(self) -> None:
         """Learn the reference anew from the next pulses (after an intervention)."""
@@ -209,6 +251,7 @@ class StationEngine:
             if self.state == "holding" and present.all():
                 self.state = "running" if hasattr(self.detector, "reference_") else "learning"
         self._refused = np.maximum(self._refused - 1, 0)
+        self._station_refused = max(self._station_refused - 1, 0)
         if self.state == "learning" or not hasattr(self.detector, "reference_"):
             return self._learn(pulse, batch, nan)
         before = getattr(self.detector, "unrecorded_beam_pulses_", 0)
@@ -236,8 +279,70 @@ class StationEngine:
                              state=self.state, batch=batch, decided=bool(present.any()),
                              unsure=decisions.fault[0] == "beam-unrecorded")
         if self.mode != "monitor":
-            self._laws(result, present)
+            if self.vector_sum:
+                self._station(result, batch)
+            else:
+                self._laws(result, present)
         return result
+
+    def _new_station_law(self, field):
+        from ..control import StationSOCC
+
+        names = self.config.cavities
+        limits = np.array([self.config.limits[name] for name in names], float)
+        hard = np.array([self.config.hard_max_of(name) or 1.1 * limit for name, limit in zip(names, limits)])
+        share = field / self.station_readback
+        if not (np.all(np.isfinite(share)) and np.all(share > 0)):
+            return None   # a cavity without a field: wait for a pulse where every cavity has one
+        options = dict(self.config.socc)
+        options.setdefault("max_rise", self.config.rise_limit)
+        return StationSOCC(self.station_readback, limits, share, names=names, hard_max=np.maximum(hard, limits),
+                           station_hard_max=self.config.station_hard_max, audit_size=200, **options)
+
+    def _station(self, result, batch):
+        """The station law on one decided pulse (vector-sum stations)."""
+        status, seen = result.status, self.station_readback
+        field = flattop_field(batch.probe[0])
+        if not np.isfinite(seen) or seen <= 0:
+            return
+        if self.station_law is None:
+            self.station_law = self._new_station_law(np.where(status == "ok", field, np.nan))
+            if self.station_law is None:
+                return
+        law = self.station_law
+        if self.mode == "control":
+            if np.isfinite(self.station_written) and self._station_in_flight < 3:
+                self._station_in_flight += 1
+            else:
+                self.station_written = float("nan")
+                if abs(seen - law.setpoint) > 1e-6:
+                    law.follow(seen)
+        in_service = status != "no-rf"   # a cavity without RF is out of the vector sum
+        unsure = np.zeros(self.n, bool) if result.unsure is None else result.unsure
+        valid = (status == "ok") & ~(unsure & ~result.alarm)
+        if np.all(status == "missing"):
+            law.update(None)
+        else:
+            usable = np.where(np.isin(status, ("ok", "reference")), field, np.nan)
+            law.update(result.alarm.astype(bool), valid, field=usable, in_service=in_service, setpoint=seen)
+        result.station_setpoint = law.setpoint
+        result.setpoint[:] = law.expected_field
+        result.station_reason = law.audit[-1].reason if law.audit else ""
+        if self.mode != "control" or self.state != "running" or self._station_refused:
+            return
+        if np.isfinite(self.station_written):
+            return
+        backing_off = bool(np.any(result.alarm & (status == "ok"))) and law.setpoint < seen
+        if not (np.all(valid[in_service]) or backing_off):   # a cavity it cannot judge: no rise; a quench: back off
+            return
+        ceiling = self.config.station_hard_max if self.config.station_hard_max is not None else np.inf
+        target = min(law.setpoint, ceiling, seen + self.config.rise_limit)
+        if target < law.setpoint - 1e-9:
+            law.follow(target, f"clamped by the rise limit or hard maximum to {target:.4f} MV/m")
+        if abs(target - seen) > 1e-9:
+            result.station_write = float(target)
+            self.station_written = float(target)
+            self._station_in_flight = 0
 
     def _learn(self, pulse, batch, nan):
         status = np.where(pulse.present, "reference", "missing")

@@ -57,11 +57,14 @@ class SimulatedIOC:
     beam_pv : bool, optional
         Publish ``{P}BEAM:CURRENT`` (default: when the scenario has beam). False serves a
         station with beam that does not publish its current (what socc must then say).
+    station_type : {"per-cavity", "vector-sum"}
+        ``vector-sum``: one klystron and a fixed distribution (European XFEL); the station
+        publishes ``{P}SP`` (the vector-sum set point) instead of ``{P}{C}:SP``.
     """
 
     def __init__(self, prefix, n_cavities, seed=0, *, scenario="nominal", rate=10.0, pulses=None, truth=None,
                  hard_max=None, limiter_error=0.05, first_pulse_id=1, server_conf=None, channels=None, isolate=False,
-                 beam_pv=None):
+                 beam_pv=None, station_type="per-cavity"):
         from ..cavity import Station
         from ..cavity.scenarios import make_scenario
 
@@ -71,15 +74,17 @@ class SimulatedIOC:
         self.rate = float(rate)
         self.pulses = pulses
         self.rng = np.random.default_rng(seed)
-        self.config, self.scenario = make_scenario(scenario, n_cavities, self.rng,
+        from ..cavity.scenarios import station_plan
+
+        self.config, self.scenario = make_scenario(scenario, n_cavities, self.rng, station_type=station_type,
                                                    names=tuple(f"C{i + 1}" for i in range(n_cavities)))
         self.station = Station(self.config, self.rng)
         self.channels = channels or ChannelMap()
         limits = self.config.quench_limit
         self.tested = limits * (1 + np.random.default_rng(seed + 1).uniform(-limiter_error, limiter_error, len(limits)))
         self.hard_max = 1.2 * float(limits.max()) if hard_max is None else float(hard_max)
-        self.setpoint = self.scenario.base.copy()
-        self._planned = self.scenario.base.copy()
+        self.setpoint = station_plan(self.scenario.base, self.config).copy()
+        self._planned = self.setpoint.copy()
         self.first_pulse_id = int(first_pulse_id)
         self.served = 0
         self.stopping = threading.Event()
@@ -99,6 +104,10 @@ class SimulatedIOC:
     def names(self):
         return self.config.names
 
+    @property
+    def vector_sum(self) -> bool:
+        return self.config.vector_sum
+
     def _make_pvs(self):
         from p4p.nt import NTScalar
         from p4p.server.thread import SharedPV
@@ -115,11 +124,16 @@ class SimulatedIOC:
                 entry[(wave, part)] = pv
                 self.pvs[pv_name] = pv
             self.waveforms.append(entry)
+        # the set points: one per cavity, or the vector sum's ({P}SP)
+        names = [None] if self.vector_sum else self.names
+        for c, name in enumerate(names):
             sp = SharedPV(nt=self._scalar_nt, initial={"value": float(self.setpoint[c]), "display.units": "MV/m",
                                                        "timeStamp": now})
             sp.put(self._put_setpoint(c))
             self.sp.append(sp)
-            self.pvs[self.channels.pv("setpoint", self.prefix, name)] = sp
+            key = self.channels.pv("station_setpoint", self.prefix) if name is None else \
+                self.channels.pv("setpoint", self.prefix, name)
+            self.pvs[key] = sp
         self.beam_pv = None
         if self.publishes_beam:
             self.beam_pv = SharedPV(nt=self._wave_nt, initial={"value": np.zeros(2), "display.units": "mA",
@@ -154,7 +168,7 @@ class SimulatedIOC:
         """A station configuration for ``socc serve``: names, tested limits, hard maxima."""
         config = ServiceConfig(cavities=self.names, limits={n: round(float(v), 3) for n, v in zip(self.names, self.tested)},
                                hard_max={n: round(1.1 * float(v), 3) for n, v in zip(self.names, self.tested)},
-                               station_type="per-cavity")
+                               station_type=self.config.station_type)
         with open(path, "w") as handle:
             handle.write(f"# written by socc ioc for prefix {self.prefix!r}\n" + dump_config(config))
 
@@ -228,7 +242,7 @@ class SimulatedIOC:
                         seconds = when["secondsPastEpoch"] + when["nanoseconds"] * 1e-9
                         timing = self.config.timing
                         field = np.abs(record.probe[:, timing.fill_end:timing.flattop_end]).mean(axis=1)
-                        truth.append(pulse_id, seconds, setpoint, Truth.from_records([record], self.config.quench_limit),
+                        truth.append(pulse_id, seconds, record.setpoint, Truth.from_records([record], self.config.quench_limit),
                                      field)
                     index += 1
                     self.served = index
@@ -282,6 +296,8 @@ class ReplayIOC(SimulatedIOC):
     @property
     def names(self):
         return self._names
+
+    vector_sum = False   # a replayed archive is served with per-cavity set points
 
     def _station_values(self):
         return self._sample_rate_hz, self._f0_hz

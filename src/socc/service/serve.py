@@ -141,9 +141,9 @@ class StationService:
             except Exception:
                 kind = "vector-sum"
         self.vector_sum = kind == "vector-sum"
-        if self.vector_sum and self.mode != "monitor":
-            _log.warning("station %s is a vector-sum station ({P}SP): socc decides and publishes every pulse, but "
-                         "has no station-level SOCC law yet, so mode %s writes no set point", self.prefix, self.mode)
+        if self.vector_sum:
+            _log.info("station %s is a vector-sum station: the SOCC law acts on %s", self.prefix,
+                      channels.pv("station_setpoint", self.prefix))
         try:
             self._get(channels.pv("beam_current", self.prefix), 0.5)
             self.has_beam = True
@@ -248,6 +248,9 @@ class StationService:
             if not self.vector_sum:
                 self._subscriptions.append(self.context.monitor(
                     channels.pv("setpoint", self.prefix, cavity), self._on_readback(c), notify_disconnect=True))
+        if self.vector_sum:
+            self._subscriptions.append(self.context.monitor(
+                channels.pv("station_setpoint", self.prefix), self._on_readback(None), notify_disconnect=True))
         if self.has_beam:
             self._subscriptions.append(self.context.monitor(
                 channels.pv("beam_current", self.prefix), self._on_part("beam_current", 0, STATION),
@@ -271,9 +274,12 @@ class StationService:
         subscription is stored: "Lost Subscription update"), and a set point that does not change
         sends no other. After ``grace`` seconds such set points are read with a get, in a thread,
         again every heartbeat until they come; each is logged once."""
-        if self.vector_sum or self.engine is None:
+        if self.engine is None:
             return
-        unseen = [c for c in range(self.engine.n) if not np.isfinite(self.engine.readback[c])]
+        if self.vector_sum:
+            unseen = [None] if not np.isfinite(self.engine.station_readback) else []
+        else:
+            unseen = [c for c in range(self.engine.n) if not np.isfinite(self.engine.readback[c])]
         if not unseen:
             self._unseen_since = None
             return
@@ -282,8 +288,9 @@ class StationService:
         if now - self._unseen_since < grace or self._fetching.is_set():
             return
         self._fetching.set()
-        names = [self.config.cavities[c] for c in unseen]
-        pvs = [self.config.channels.pv("setpoint", self.prefix, name) for name in names]
+        names = ["station" if c is None else self.config.cavities[c] for c in unseen]
+        pvs = [self.config.channels.pv("station_setpoint", self.prefix) if c is None else
+               self.config.channels.pv("setpoint", self.prefix, name) for c, name in zip(unseen, names)]
 
         def fetch():
             try:
@@ -325,7 +332,7 @@ class StationService:
                 values = [{"value": self.config.channels.setpoint_out(v)} for _, _, v, _, _ in batch]
                 results = self.context.put(names, values, timeout=2.0, throw=False, get=False)
                 for (cavity, pv, value, reason, pulse_id), outcome in zip(batch, results):
-                    name = self.config.cavities[cavity]
+                    name = "station" if cavity is None else self.config.cavities[cavity]
                     if isinstance(outcome, Exception):
                         self.commands.put(("refused", cavity))
                         self.audit.record("socc", "setpoint refused", cavity=name, pv=pv, to=value,
@@ -344,7 +351,10 @@ class StationService:
         elif kind == "relearn":
             self.engine.relearn()
         elif kind == "readback":
-            self.engine.set_readback(*payload)
+            if payload[0] is None:
+                self.engine.set_station_readback(payload[1])
+            else:
+                self.engine.set_readback(*payload)
         elif kind == "refused":
             self.engine.refused(payload)
 
@@ -355,7 +365,7 @@ class StationService:
             _freeze_long_lived()  # the fitted reference joins the long-lived objects
         if not result.decided:
             self.missed += 1
-        self.pvs.post_pulse(result, self.missed)
+        self.pvs.post_pulse(result, self.missed, station_setpoint=result.station_setpoint if self.vector_sum else None)
         latency = (time.monotonic() - pulse.last_arrival) * 1e3
         self.pvs.post_latency(latency, result.pulse_id, result.timestamp)
         self.latencies.append(latency)
@@ -364,6 +374,9 @@ class StationService:
         for c, value in result.writes.items():
             pv = self.config.channels.pv("setpoint", self.prefix, self.config.cavities[c])
             self.writes.put((c, pv, value, result.reasons.get(c, ""), result.pulse_id))
+        if result.station_write is not None:
+            pv = self.config.channels.pv("station_setpoint", self.prefix)
+            self.writes.put((None, pv, result.station_write, result.station_reason, result.pulse_id))
         if self.recorder is not None and result.batch is not None:
             self.recorder.append(result.batch, {"alarm": result.alarm.astype(np.int8)[None],
                                                 "score": np.asarray(result.score, float)[None],
@@ -435,7 +448,8 @@ class StationService:
             self.pvs.post_state("starting")
             state = self._load_state(rate)
             detector = None if state is None else state["detector"]
-            self.engine = StationEngine(self.config, rate, f0, mode=self.mode, detector=detector)
+            self.engine = StationEngine(self.config, rate, f0, mode=self.mode, detector=detector,
+                                        vector_sum=self.vector_sum)
             if state is not None and self.mode != "monitor":
                 for law, proven in zip(self.engine.laws, state.get("proven", [])):
                     if law is not None and proven is not None:
