@@ -175,11 +175,17 @@ def cmd_demo(args) -> int:
     archive, table = out / "run.h5", out / "pulses.csv"
     print(f"socc demo: an {args.cavities}-cavity station; the detector learns its reference from 50 pulses, then "
           f"SOCC drives every cavity to its quench limit for {args.pulses} pulses (and the fixed limiter and the "
-          "slow walk run on the same station for comparison)")
-    with _progress(args.pulses * 3, "demo") as bar:
+          "slow walk run on the same station for comparison); then the same cavities on one klystron under "
+          "vector-sum control (European XFEL), where SOCC acts on the station's set point")
+    per_cavity, vector_sum = {}, {}
+    with _progress(args.pulses * 5, "demo") as bar:
         lines = run_station(args.cavities, args.pulses, seed=args.seed, output=archive, report=out, overwrite=True,
-                            progress=bar.update, table=table,
+                            progress=bar.update, table=table, stats=per_cavity,
                             waveform_budget=None if args.full_waveforms else DEMO_BUDGET)
+        vs_lines = run_station(args.cavities, args.pulses, seed=args.seed, output=out / "vector-sum.h5",
+                               report=out / "vector-sum", overwrite=True, progress=bar.update, stats=vector_sum,
+                               station_type="vector-sum", baselines=("limiter",),
+                               waveform_budget=None if args.full_waveforms else DEMO_BUDGET / 20)
     timing = PulseTiming()
     pulse_id, names, rows = read_pulse_table(table)
     alarm = rows["alarm"].astype(bool)
@@ -195,14 +201,29 @@ def cmd_demo(args) -> int:
                  label=rows["label"][:, cavity], q0_min=rows["q0_min"][:, cavity], limit=limits[int(cavity)],
                  path=out / "trend.png")
     print("\n".join(lines))
+    print("\n" + "\n".join(vs_lines[2:]))
+    print("\n" + "\n".join(_station_types_table(per_cavity, vector_sum)))
     size = archive.stat().st_size
     what = ("every pulse's waveforms" if args.full_waveforms or kept == len(pulse_id) else
             f"the waveforms of {kept} of {len(pulse_id)} pulses: every cavity's first detection, alarms and faults, "
             "evenly spaced context pulses; --full-waveforms keeps all")
     total = sum(p.stat().st_size for p in out.iterdir() if p.is_file())
     print(f"\nwrote {total / 1e6:.0f} MB in {out}/: run.h5 ({size / 1e6:.0f} MB, {what}), pulses.csv (every pulse's "
-          "decisions, set points, fields and truth), summary.html, summary.md, fig8_setpoints_*.png, pulse.png, trend.png")
+          "decisions, set points, fields and truth), summary.html, summary.md, fig8_setpoints_*.png, pulse.png, trend.png, "
+          "vector-sum.h5 and vector-sum/ (the vector-sum station's run and report)")
     return EXIT_OK
+
+
+def _station_types_table(per_cavity, vector_sum):
+    """Both station types side by side: the station voltage under SOCC and the fixed limiter."""
+    lines = ["Both station types, the same cavities (station voltage over the last pulses, MV):", "",
+             "| station | SOCC | fixed limiter (90 %) | SOCC gains |", "| --- | ---: | ---: | ---: |"]
+    for name, stats in (("per-cavity RF (90 % of each cavity's limiter value)", per_cavity),
+                        ("vector sum, one klystron (90 % of the weakest cavity's)", vector_sum)):
+        voltage = stats.get("station_voltage", {})
+        socc, limiter = voltage.get("socc", np.nan), voltage.get("limiter", np.nan)
+        lines.append(f"| {name} | {socc:.1f} | {limiter:.1f} | {socc / limiter - 1:+.1%} |")
+    return lines
 
 
 DETECT_EPILOG = """exit codes:

@@ -160,7 +160,7 @@ def evaluate_archive(path, specs=DEFAULT_EVALUATION, *, reference_pulses=50, chu
 def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, report=None, limiter_error=0.05,
                 baselines=("limiter", "walk"), overwrite=False, progress=None, limit_range=(22.0, 32.0),
                 reference_pulses=50, waveform_budget=None, table=None, station_type="per-cavity",
-                coupler_loop="off"):
+                coupler_loop="off", stats=None):
     """Closed-loop run of a simulated station under SOCC (``mode="operate"``) or the limit
     finder (``"find-limit"``), with the baselines run on the same station (same seed).
 
@@ -177,6 +177,9 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
     vector-sum set point (:class:`socc.control.StationSOCC`, with the loaded-Q loop in
     ``coupler_loop`` mode), against the fixed limiter at 90 % of the weakest cavity (the slow
     walk is a per-cavity policy: not run).
+
+    ``stats``, a dict, receives ``station_voltage`` (MV over the last pulses of the summary, per
+    policy run: the sum of the mean flattop fields times the active length).
     """
     from .cavity import StationConfig
     from .control import ClosedLoop
@@ -284,6 +287,11 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
             base.run(n_pulses, progress=progress)
             results[name] = base.result
     lines = _run_summary(config, loop, results, mode, interrupted)
+    if stats is not None and loop.result.field:
+        n = len(loop.result.field)
+        tail = slice(max(n - 500, n // 2), n)
+        stats["station_voltage"] = {name: float(np.array(r.field)[tail].mean(axis=0).sum() * config.cavity.active_length)
+                                    for name, r in {policy: loop.result, **results}.items()}
     if report is not None:
         from pathlib import Path
 

@@ -148,3 +148,32 @@ def test_bad_configuration_is_refused_with_the_name():
         Station(StationConfig.tesla(2), rng=3)
     with pytest.raises(PulseValueError, match="unknown fault"):
         Fault("earthquake", 0)
+
+
+def test_a_vector_sum_station_shares_its_one_set_point_by_its_fixed_distribution():
+    rng = np.random.default_rng(21)
+    config = StationConfig.tesla(8, rng, station_type="vector-sum", microphonics_hz=0.0, drift_hz=0.0,
+                                 tuner_offset_hz=0.0)
+    station = Station(config, rng)
+    assert config.vector_sum and config.station_type == "vector-sum"
+    assert_allclose(config.power_ratio.mean(), 1.0)
+    # the distribution follows the cavities' limits within its 5 % set-up error (field ~ sqrt(power))
+    field_ratio = np.sqrt(config.power_ratio)
+    assert np.all(np.abs(field_ratio / (config.quench_limit / config.quench_limit.mean()) - 1) < 0.12)
+    for _ in range(4):
+        record = station.step(20.0)
+    t = config.timing
+    flat = np.abs(record.probe[:, t.fill_end + 50:t.flattop_end])
+    # the vector sum (mean of the cavities) is held at the set point
+    assert_allclose(flat.mean(axis=0).mean(), 20.0, rtol=2e-3)
+    # steady state on resonance: share_c = sqrt(p_c Qext_c / Qext0) / (1 + Qext_c/Q0_c), normalised
+    share = np.sqrt(config.power_ratio * config.external_q / config.cavity.external_q) / (
+        1 + config.external_q / config.intrinsic_q)
+    assert_allclose(station.field_share(), share / share.mean(), rtol=1e-12)
+    assert_allclose(flat.mean(axis=1) / 20.0, station.field_share(), rtol=0.02)
+    assert record.station_setpoint == 20.0
+    assert_allclose(record.setpoint, 20.0 * station.field_share(), rtol=1e-12)   # each cavity's expected field
+    with pytest.raises(PulseValueError, match="a vector-sum station takes one set point"):
+        station.step(np.full(8, 20.0))
+    with pytest.raises(PulseValueError, match="power_ratio needs 8 positive"):
+        StationConfig.tesla(8, rng, power_ratio=np.r_[np.ones(7), -1.0])

@@ -59,3 +59,33 @@ def test_find_limit_mode_estimates_each_limit(tmp_path, capsys):
     rows = [line for line in lines if line.startswith("| C")]
     errors = [float(row.split("|")[5].strip().rstrip("%")) for row in rows]
     assert len(errors) == 2 and max(abs(e) for e in errors) < 1.5
+
+
+def test_socc_run_on_a_vector_sum_station_acts_on_the_station_set_point(tmp_path, capsys):
+    out = tmp_path / "vs.h5"
+    assert main(["run", "--station", "vector-sum", "--cavities", "4", "--pulses", "300", "--seed", "4",
+                 "--coupler-loop", "advise", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "a vector-sum station" in text and "station voltage" in text and "Loaded-Q loop (advise)" in text
+    assert "Against the limiter (90 % of the weakest" in text and "slow walk" not in text
+    with open_archive(out) as archive:
+        setpoint = archive.file["setpoint"][()]
+        assert setpoint.shape == (350, 4)   # each cavity's expected field at the vector-sum set point
+    for argv, message in ((["--mode", "find-limit"], "needs --station per-cavity"),
+                          (["--station", "per-cavity", "--coupler-loop", "on"], "--coupler-loop is for")):
+        assert main(["run", "--station", "vector-sum", *argv, "--pulses", "5", "-o", str(tmp_path / "x.h5")]) == 2
+        assert message in capsys.readouterr().err
+
+
+def test_a_closed_loop_vector_sum_station_reaches_the_weakest_limit_without_a_hard_quench():
+    rng = np.random.default_rng(31)
+    config = StationConfig.tesla(4, rng, station_type="vector-sum")
+    limiter = config.quench_limit * (1 + rng.uniform(-0.05, 0.05, 4))
+    loop = ClosedLoop(config, rng, limiter=limiter)
+    result = loop.run(900).arrays()
+    assert not np.any(result["label"] == 3)
+    ratio = result["field"][-200:].mean(axis=0) / config.quench_limit
+    assert ratio.max() >= 0.97 and ratio.max() <= 1.03
+    assert result["station_setpoint"].shape == (900,) and loop.station_law.limiting == int(np.argmax(ratio))
+    with pytest.raises(ValueError, match="vector-sum station runs the policies"):
+        ClosedLoop(config, rng, policy="walk")
