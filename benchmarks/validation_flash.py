@@ -39,6 +39,29 @@ def _deviations(estimate, reference, residual, peak_forward):
             "good as the forward calibration.")
 
 
+def calibrated_forward(result, forward, reflected):
+    """The forward signal identify() used: calibrated where it decided to."""
+    needed, calibration = result.extra["calibration"]
+    out = forward.copy()
+    out[needed[0]] = calibration.apply(forward[needed[0]], reflected[needed[0]])[0]
+    return out
+
+
+def _llrflibs_pulse(probe, forward, ts, decay_hz):
+    """PSI's llrflibs ``cav_par_pulse`` (the LLRF Book's direct solution of the cavity equation)
+    on the same calibrated signals, the median of its trace over samples 150-1250; None if
+    llrflibs is not installed (the ``bench`` extra)."""
+    try:
+        from llrflibs.rf_sysid import cav_par_pulse
+    except ImportError:
+        return None
+    out = []
+    for c in range(probe.shape[0]):
+        ok, half, _ = cav_par_pulse(probe[c], forward[c], 2 * np.pi * decay_hz[c], ts)
+        out.append(np.median(half[150:1250]) / (2 * np.pi) if ok else np.nan)
+    return np.array(out)
+
+
 def main():
     data = np.load(DATA / "flash2008_8cav_pulse.npz")
     probe, forward, reflected = data["Vc"].T, data["Vfor"].T, data["Vref"].T
@@ -47,6 +70,14 @@ def main():
     decay_w12, decay_dw = decay_half_bandwidth(probe, forward, ts)
     results = {m: identify(batch, m) for m in ("physics", "inverse", "greybox", "subspace")}
     raw = identify(batch, "physics", calibration=False)
+    # the sequential (linear) calibration alone, as socc had it before the stored-energy fit
+    from socc.sysid import calibrate
+
+    amplitude = np.abs(forward) / np.abs(forward).max(-1, keepdims=True)
+    on, decay = rf_windows(amplitude.mean(0, keepdims=True))
+    linear = calibrate(probe, forward, reflected, ts, rf_mask=(on, decay), method="linear")
+    linear_batch = PulseBatch(linear.apply(forward, reflected)[0][None], probe[None], sample_rate_hz=float(data["fs"]))
+    before = identify(linear_batch, "physics", calibration=False)
     needed, calibration = results["physics"].extra["calibration"]  # which entries, their Calibration
     residual = np.full(needed.shape, np.nan)
     residual[needed] = calibration.residual
@@ -61,7 +92,9 @@ def main():
         "",
         "`decay` is the plain decay fit (the reference: 216-230 Hz). The forward and reflected",
         "signals of this file are not calibrated; every socc method below runs after socc's",
-        "calibration (`socc.sysid.calibrate`), except the row `physics, uncalibrated`.",
+        "calibration (`socc.sysid.calibrate`: the sequential linear fit refined by the joint",
+        "stored-energy fit of Bellandi et al. 2024, `socc.sysid.energy_calibration`), except the rows",
+        "`physics, linear calibration only` (the first step alone) and `physics, uncalibrated`.",
         "",
         "| method | " + " | ".join(f"C{i + 1}" for i in range(8)) + " |",
         "| --- | " + " | ".join("---:" for _ in range(8)) + " |",
@@ -69,7 +102,18 @@ def main():
     ]
     for name, result in results.items():
         lines.append(f"| {name} | " + " | ".join(f"{x:.1f}" for x in hz(result.half_bandwidth[0])) + " |")
+    lines.append("| physics, linear calibration only | " + " | ".join(f"{x:.1f}" for x in hz(before.half_bandwidth[0]))
+                 + " |")
     lines.append("| physics, uncalibrated | " + " | ".join(f"{x:.1f}" for x in hz(raw.half_bandwidth[0])) + " |")
+    estimates = {"physics": hz(results["physics"].half_bandwidth[0]), "inverse": hz(results["inverse"].half_bandwidth[0]),
+                 "physics, linear calibration only": hz(before.half_bandwidth[0])}
+    peer = _llrflibs_pulse(probe, calibrated_forward(results["physics"], forward, reflected), ts, decay_w12)
+    if peer is not None:
+        estimates["llrflibs cav_par_pulse on socc's calibration (median over samples 150-1250)"] = peer
+        lines.append("| llrflibs `cav_par_pulse`, same calibration | " + " | ".join(f"{x:.1f}" for x in peer) + " |")
+    for name, value in estimates.items():
+        deviation = np.abs(value - decay_w12)
+        lines.append(f"\n`{name}`: mean |f12 - decay fit| {deviation.mean():.2f} Hz, largest {deviation.max():.1f} Hz.")
     lines += [
         "",
         "Calibration residual `|V - (F + R)|` after the fit (relative RMS): "

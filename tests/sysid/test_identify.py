@@ -109,6 +109,30 @@ def test_calibration_recovers_mixed_forward_and_reflected(rng):
     assert_allclose(good, 900.0, rtol=2e-3)
 
 
+def test_the_stored_energy_fit_finds_the_coefficients_from_a_wrong_start(rng):
+    from socc.sysid.calibration import rf_windows
+    from socc.sysid.energy_calibration import energy_refine
+
+    forward = _drive(2)
+    dw = 2 * np.pi * np.array([[40.0], [-120.0]])
+    probe = simulate_cavity(forward, EXT, dw, EXT, TS)   # Q0 >> Qext: w12 = w12ext
+    reflected = probe - forward
+    true = [(0.8 * np.exp(0.7j), 0.1 * np.exp(-0.3j)), (0.05 * np.exp(1.1j), 1.3 * np.exp(-0.4j))]
+    fm = true[0][0] * forward + true[0][1] * reflected
+    rm = true[1][0] * forward + true[1][1] * reflected
+    inverse = np.linalg.inv(np.array(true))            # F = a Fm + b Rm, R = c Fm + d Rm
+    on, decay = rf_windows(fm)
+    wrong = [np.full(2, inverse[0, 0] * 1.1), np.full(2, inverse[0, 1] + 0.05), np.full(2, inverse[1, 0] - 0.05j),
+             np.full(2, inverse[1, 1] * 0.9)]
+    a, b, c, d, ok = energy_refine(probe, fm, rm, TS, wrong, on, decay, np.full(2, EXT), guard=30)
+    assert ok.all()
+    # the derivative of |V|^2 is a Savitzky-Golay estimate (exact for cubics only): 1e-3 remains
+    for found, want in zip((a, b, c, d), inverse.ravel()):
+        assert_allclose(found, want, rtol=2e-3, atol=2e-3)
+    f_cal = a[:, None] * fm + b[:, None] * rm
+    assert_allclose(physics_fit(probe, f_cal, TS)["half_bandwidth"], EXT, rtol=2e-3)
+
+
 def test_statuses_for_bad_pulses_and_the_rest_is_scored(rng):
     forward = _drive(1)[None].repeat(5, axis=0)
     probe = simulate_cavity(forward, 900.0, 0.0, EXT, TS)
@@ -151,10 +175,16 @@ def test_real_flash_pulse_after_calibration(shared_data):
                        sample_rate_hz=float(data["fs"]))
     physics = identify(batch, "physics") .half_bandwidth[0] / (2 * np.pi)
     raw = identify(batch, "physics", calibration=False).half_bandwidth[0] / (2 * np.pi)
-    # the decay says 216-230 Hz; uncalibrated signals scatter far wider (130-340 Hz)
-    inside = np.abs(physics - 223) < 10
-    assert inside.sum() >= 6, physics
-    assert np.ptp(raw) > 2 * np.ptp(physics[inside])
+    # the plain decay fit of each cavity (no forward signal needed): 216-230 Hz
+    probe, ts = data["Vc"].T, 1.0 / float(data["fs"])
+    decay = slice(int(data["flattop_end_idx"]) + 20, probe.shape[1] - 5)
+    z = np.sum(np.conj(probe[:, decay][:, :-1]) * probe[:, decay][:, 1:], -1) / np.sum(
+        np.abs(probe[:, decay][:, :-1]) ** 2, -1)
+    reference = -np.log(z).real / ts / (2 * np.pi)
+    # after the stored-energy calibration: within 3 Hz on average, every cavity within 8 Hz
+    assert np.mean(np.abs(physics - reference)) <= 3.0, physics - reference
+    assert np.max(np.abs(physics - reference)) <= 8.0, physics - reference
+    assert np.ptp(raw) > 2 * np.ptp(physics)   # uncalibrated signals scatter far wider (130-340 Hz)
 
 
 def test_real_processed_pulse_matches_the_reference_traces(shared_data):

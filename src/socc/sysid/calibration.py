@@ -13,6 +13,12 @@ with complex ``a, b, c, d`` such that ``V = F + R`` (the probe is the sum of the
 during the pulse, ``dV/dt - lambda V = 2 w12ext F``, with ``lambda`` from the decay and
 ``w12ext`` given (from Qext) or, if not given, from the decay half bandwidth assuming
 ``Q0 >> Qext``.
+
+That linear calibration is then refined (``method="energy"``, the default) by fitting all four
+coefficients jointly to the probe sum, the energy and power balances and the empty decay
+(:mod:`socc.sysid.energy_calibration`, Bellandi et al. 2024): on channels whose signals cannot
+be combined exactly into the probe (a real module's nonlinear or drifting channels) the
+sequential fit puts the whole mismatch into ``a`` and ``b``, the joint one spreads it.
 """
 
 from __future__ import annotations
@@ -74,6 +80,7 @@ class Calibration:
     d: np.ndarray
     residual: np.ndarray
     decay_residual: np.ndarray
+    refined: np.ndarray | None = None   # the stored-energy fit converged (method "energy")
 
     def apply(self, forward, reflected):
         """Calibrated ``(forward, reflected)``; arrays (..., n_samples)."""
@@ -127,7 +134,7 @@ def _window(x, window):
 
 
 def calibrate(probe, forward, reflected, sample_time, external_half_bandwidth=None, *, rf_mask=None,
-              decay_skip=10, window=32):
+              decay_skip=10, window=32, method="energy", guard_time=30e-6):
     """Fit the four-coefficient calibration to every pulse (batched over leading axes).
 
     Parameters
@@ -145,6 +152,12 @@ def calibrate(probe, forward, reflected, sample_time, external_half_bandwidth=No
         Samples skipped after the RF switches off before the decay fit.
     window : int
         Window (samples) of the integrated energy equation used for the scale.
+    method : {"energy", "linear"}
+        ``energy`` (default): the linear calibration refined by the joint stored-energy fit;
+        ``linear``: the sequential fit alone.
+    guard_time : float
+        Time left out around each switching of the drive in the energy fit, s (default 30 us;
+        on the FLASH pulse 30-100 us give 2.4-3.1 Hz mean deviation from the decay fit).
 
     Notes
     -----
@@ -154,6 +167,8 @@ def calibrate(probe, forward, reflected, sample_time, external_half_bandwidth=No
     decay condition ``a Fm + b Rm = 0``; ``w12`` comes from the decay. The Lorentz-force
     detuning during the pulse therefore does not bias the calibration.
     """
+    if method not in ("energy", "linear"):
+        raise ValueError(f"method must be 'energy' or 'linear', got {method!r}")
     v = np.asarray(probe, np.complex128)
     fm = np.asarray(forward, np.complex128)
     rm = np.asarray(reflected, np.complex128)
@@ -207,9 +222,26 @@ def calibrate(probe, forward, reflected, sample_time, external_half_bandwidth=No
     a = theta[..., 0] + 1j * theta[..., 1]
     b = theta[..., 2] + 1j * theta[..., 3]
     c, d_ = x - a, y - b
+    refined = None
+    guard = max(int(round(guard_time / sample_time)), 2)
+    if method == "energy" and v.shape[-1] > 8 * guard:
+        from .energy_calibration import energy_refine
+
+        shape = v.shape[:-1]
+        flat = lambda z: np.broadcast_to(z, v.shape).reshape(-1, v.shape[-1])
+        usable = np.isfinite(a) & np.isfinite(b) & np.isfinite(lam)
+        ext_flat = None if external_half_bandwidth is None else np.broadcast_to(
+            np.asarray(external_half_bandwidth, float), shape).reshape(-1)
+        start = [np.where(usable, z, 0).reshape(-1) for z in (a, b, c, d_)]
+        ra, rb, rc, rd, ok = energy_refine(flat(v), flat(fm), flat(rm), sample_time, start, flat(on), flat(decay),
+                                           np.where(usable, -lam.real, 1.0).reshape(-1), ext_flat, guard=guard)
+        ok = ok & usable.reshape(-1)
+        a, b, c, d_ = (np.where(ok, new, old.reshape(-1)).reshape(shape)
+                       for new, old in ((ra, a), (rb, b), (rc, c), (rd, d_)))
+        refined = ok.reshape(shape)
     cal_f = a[..., None] * fm + b[..., None] * rm
     cal_r = c[..., None] * fm + d_[..., None] * rm
     with np.errstate(all="ignore"):
         residual = np.sqrt(np.sum(valid * np.abs(v - cal_f - cal_r) ** 2, -1) / np.sum(valid * np.abs(v) ** 2, -1))
         decay_residual = np.sqrt(np.sum(decay * np.abs(cal_f) ** 2, -1) / np.sum(on * np.abs(cal_f) ** 2, -1))
-    return Calibration(a=a, b=b, c=c, d=d_, residual=residual, decay_residual=decay_residual)
+    return Calibration(a=a, b=b, c=c, d=d_, residual=residual, decay_residual=decay_residual, refined=refined)
