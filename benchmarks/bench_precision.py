@@ -9,7 +9,10 @@ cavity's estimate minus its truth, averaged over the cavities; bias: the mean of
 truth (the truth is the pulse's mean half bandwidth over its RF-on samples; for the detuning,
 socc's estimators give the power-weighted mean and the truth the plain mean, so only the spread
 compares). One core. `integral` uses the reference's drive gain (median of the physics fit's over
-the 50 reference pulses). llrflibs (PSI) `half_bw_decay` fits the decay only.
+the 50 reference pulses). llrflibs (PSI) `half_bw_decay` fits the decay only. The Luenberger
+observers (socc's `observer_traces` and the paper's own code, `peers/srf_luenberger_observer.py`,
+MIT, run verbatim in pure Python) get the reference's drive gain (`w12ext = |g| / 2`, the
+forward rotated by its phase) and give the mean of their trace over the flattop.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from socc.cavity import Station, StationConfig  # noqa: E402
 from socc.cavity.scenarios import records_to_batch  # noqa: E402
-from socc.sysid import identify, integral_fit, physics_fit  # noqa: E402
+from socc.sysid import identify, integral_fit, observer_traces, physics_fit  # noqa: E402
 
 
 def _rate(function, count, repeat=5):
@@ -35,6 +38,29 @@ def _rate(function, count, repeat=5):
         function()
         best = min(best, time.perf_counter() - start)
     return count / best
+
+
+def _luenberger_peer(p, f, ts, gain, flat):
+    """The paper's observer on every waveform (the same drive gain): flattop means, seconds."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent / "peers"))
+    from srf_luenberger_observer import luenberger_observer
+
+    ext_hz = np.abs(gain) / 2 / (2 * np.pi)
+    rotate = np.exp(1j * np.angle(gain))
+    out_w, out_d = np.empty(p.shape[:2]), np.empty(p.shape[:2])
+    start = time.perf_counter()
+    for i in range(p.shape[0]):
+        for c in range(p.shape[1]):
+            forward = f[i, c] * rotate[c]
+            x = luenberger_observer(np.stack([p[i, c].real, p[i, c].imag], -1),
+                                    np.stack([forward.real, forward.imag], -1), ext_hz[c], 0.0, 1.0 / ts, 10e3, 1.0)
+            # their columns: excess half bandwidth and detuning (w_RF - w_cavity), Hz
+            out_w[i, c] = 2 * np.pi * (ext_hz[c] + x[flat, 2].mean())
+            out_d[i, c] = -2 * np.pi * x[flat, 3].mean()
+    return (out_w, out_d), time.perf_counter() - start
 
 
 def main():
@@ -71,12 +97,26 @@ def main():
     out = integral_fit(p, f, ts, gain[None])
     row("socc `integral_fit` (energy balance in integral form, reference drive gain)", out["half_bandwidth"],
         out["detuning"], _rate(lambda: integral_fit(p, f, ts, gain[None]), n))
+    t = config.timing
+    flat = slice(t.fill_end, t.flattop_end)
+    ext = np.abs(gain)[None] / 2
+
+    def observer():
+        w, d = observer_traces(p, f, ts, ext, drive_gain=gain[None])
+        return w[..., flat].mean(-1), d[..., flat].mean(-1)
+
+    w_obs, d_obs = observer()
+    row("socc `observer_traces` (Luenberger observer, 10 kHz, flattop mean)", w_obs, d_obs, _rate(observer, n))
+    peer = _luenberger_peer(p, f, ts, gain, flat)
+    if peer is not None:
+        (w_peer, d_peer), seconds = peer
+        row("Richter et al. `luenberger_observer` (their code, pure Python; same gain, flattop mean)", w_peer, d_peer,
+            n / seconds)
     try:
         from llrflibs.rf_sysid import half_bw_decay
     except ImportError:
         half_bw_decay = None
     if half_bw_decay is not None:
-        t = config.timing
         decay = (t.flattop_end + 5, batch.n_samples - 5)
         amp = np.abs(p)
 
@@ -91,8 +131,7 @@ def main():
              "| estimator | f12 spread per pulse | f12 bias | detuning spread | cavity-pulses/s |",
              "| --- | ---: | ---: | ---: | ---: |", *rows, "",
              "Targets (issue 17): spread <= 0.05 Hz, |bias| <= 0.1 Hz, detuning spread <= 0.2 Hz, >= 20,000 "
-             "cavity-pulses/s on one core. The Luenberger observer of Richter et al. (2026), the issue's peer, is not "
-             "packaged: not run here."]
+             "cavity-pulses/s on one core."]
     write_section("bench_precision", "\n".join(lines))
 
 
