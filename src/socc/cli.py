@@ -160,7 +160,9 @@ def cmd_info(args) -> int:
 
 
 STATION_TYPES = ("per-cavity", "vector-sum")
-DEMO_BUDGET = 90e6  # bytes of waveforms in the demo's archive (with the table and figures: under 100 MB)
+DEMO_BUDGET = 85e6  # bytes of waveforms in the per-cavity run's archive (all the demo writes: under 100 MB)
+DEMO_VECTOR_SUM_BUDGET = 3e6  # ... in the vector-sum run's
+DEMO_VECTOR_SUM_PULSES = 1000  # the vector-sum run of the demo (its law settles within some 500 pulses)
 
 
 def cmd_demo(args) -> int:
@@ -178,14 +180,15 @@ def cmd_demo(args) -> int:
           "slow walk run on the same station for comparison); then the same cavities on one klystron under "
           "vector-sum control (European XFEL), where SOCC acts on the station's set point")
     per_cavity, vector_sum = {}, {}
-    with _progress(args.pulses * 5, "demo") as bar:
+    vs_pulses = min(args.pulses, DEMO_VECTOR_SUM_PULSES)   # the station law settles within some 500 pulses
+    with _progress(args.pulses * 3 + vs_pulses * 2, "demo") as bar:
         lines = run_station(args.cavities, args.pulses, seed=args.seed, output=archive, report=out, overwrite=True,
                             progress=bar.update, table=table, stats=per_cavity,
                             waveform_budget=None if args.full_waveforms else DEMO_BUDGET)
-        vs_lines = run_station(args.cavities, args.pulses, seed=args.seed, output=out / "vector-sum.h5",
+        vs_lines = run_station(args.cavities, vs_pulses, seed=args.seed, output=out / "vector-sum.h5",
                                report=out / "vector-sum", overwrite=True, progress=bar.update, stats=vector_sum,
                                station_type="vector-sum", baselines=("limiter",),
-                               waveform_budget=None if args.full_waveforms else DEMO_BUDGET / 20)
+                               waveform_budget=None if args.full_waveforms else DEMO_VECTOR_SUM_BUDGET)
     timing = PulseTiming()
     pulse_id, names, rows = read_pulse_table(table)
     alarm = rows["alarm"].astype(bool)
@@ -431,8 +434,10 @@ def cmd_ioc(args) -> int:
     if args.write_config:
         ioc.write_config(args.write_config)
         print(f"wrote the station configuration for socc serve to {args.write_config}")
-    print(f"socc ioc: {args.cavities} cavities as {args.prefix}C1..C{args.cavities} at {args.rate:g} pulses/s "
-          f"({args.scenario}, seed {args.seed}); Ctrl-C stops", flush=True)
+    lever = f"one vector-sum set point {args.prefix}SP" if args.station == "vector-sum" else \
+        f"set points {args.prefix}C1:SP..C{args.cavities}:SP"
+    print(f"socc ioc: {args.cavities} cavities as {args.prefix}C1..C{args.cavities} ({lever}) at {args.rate:g} "
+          f"pulses/s ({args.scenario}, seed {args.seed}); Ctrl-C stops", flush=True)
     _run_until_stopped(ioc.run, ioc.stop)
     print(f"socc ioc: served {ioc.served} pulses" + (f", truth in {args.truth}" if args.truth else ""))
     return EXIT_OK
