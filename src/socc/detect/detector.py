@@ -183,6 +183,9 @@ class Detector(Params):
         out["eigenvalue_real"] = features.eigenvalue.real
         out["eigenvalue_imag"] = features.eigenvalue.imag
         out.update(fault_features(features))
+        # the physics half bandwidth, whatever the method: with the drive gain it gives the
+        # coupling-corrected half bandwidth judged while a coupler settles (_coupling_alarm)
+        out.setdefault("half_bandwidth", features.half_bandwidth)
         return out
 
     def _residuals(self, features):
@@ -354,11 +357,12 @@ class Detector(Params):
             alarm = alarm.copy()
             settling = getattr(self, "settling_", np.zeros(relearn.size, np.int64))
             provisional = self._provisional_alarm(one, relearn)
+            coupled = self._coupling_alarm(one)
             # while the motor moves, only what no coupler move can do: a rise of SETTLE_SHIFT_HZ
             shifts = [shift[0] for _, shift in quench_evidence(one, self.reference_).values()]
             collapse = np.max(np.nan_to_num(np.stack(shifts), nan=-np.inf), axis=0) > TWO_PI * SETTLE_SHIFT_HZ
             for c in np.flatnonzero(relearn):
-                alarm[c] = ok[c] and bool(provisional[c] if settling[c] == 0 else collapse[c])
+                alarm[c] = ok[c] and bool((provisional[c] if settling[c] == 0 else collapse[c]) or coupled[c])
                 if settling[c] > 0:
                     settling[c] -= 1
                 elif ok[c] and not alarm[c]:   # a pulse that alarms is not learnt from
@@ -407,6 +411,27 @@ class Detector(Params):
                         and shift > TWO_PI * self.evaluator_.min_shift_hz_:
                     out[c] = True
                     break
+        return out
+
+    def _coupling_alarm(self, features):
+        """While a cavity re-learns after a coupler move: the half bandwidth less the coupling's
+        share of it, ``w12 - |g| / 2`` (``g = 2 w12ext`` for a calibrated forward: what is left is
+        ``w0 / (2 Q0)``, which no coupler move changes and every quench raises), against the
+        reference's, judged as the threshold evaluator judges a half bandwidth. A forward
+        calibration that changes during a settling alarms too: it cannot be told from a quench
+        there (a quench within the pulse also moves the fitted gain, its phase included), and an
+        alarm then costs one back-off."""
+        out = np.zeros(features.status.shape[1], bool)
+        threshold = getattr(self.evaluator_, "threshold_", None)
+        ref = self.reference_
+        if threshold is None or "half_bandwidth" not in ref.median or "drive_gain" not in ref.median:
+            return out
+        with np.errstate(invalid="ignore"):
+            own = features.half_bandwidth[0] - np.abs(features.drive_gain[0]) / 2
+            nominal = ref.median["half_bandwidth"] - np.abs(ref.median["drive_gain"]) / 2
+            shift = own - nominal
+            z = shift / ref.spread["half_bandwidth"]
+            out = (z > threshold) & (shift > TWO_PI * getattr(self.evaluator_, "min_shift_hz_", 0.0))
         return out
 
     def _refit(self, c):
