@@ -19,6 +19,19 @@ def test_simulate_then_info(tmp_path, capsys):
     assert "pulses      20" in out and "limits" in out
 
 
+def test_simulate_a_vector_sum_station(tmp_path, capsys):
+    path = tmp_path / "vs.h5"
+    assert main(["simulate", "--station", "vector-sum", "--cavities", "4", "--pulses", "12", "--seed", "4",
+                 "--scenario", "quench-ramp", "-o", str(path)]) == 0
+    batch, truth = read_archive(path)
+    setpoint = batch.setpoint_per_cavity()
+    # one vector-sum set point a pulse: each cavity's expected field is its fixed share of it
+    share = setpoint / setpoint.mean(axis=1, keepdims=True)
+    assert np.allclose(share, share[0], rtol=1e-9) and np.ptp(share[0]) > 0.02
+    flat = np.abs(batch.probe[:, :, 600:1300]).mean(axis=(0, 2))
+    assert np.allclose(flat / flat.mean(), share[0], rtol=0.03)
+
+
 def test_same_seed_same_archive(tmp_path):
     for name in ("a.h5", "b.h5"):
         assert main(["simulate", "--cavities", "2", "--pulses", "5", "--seed", "9", "-o", str(tmp_path / name)]) == 0
