@@ -16,7 +16,7 @@ peers are measured in the same run on the same machine. Single-threaded BLAS
 (`OMP_NUM_THREADS=1`, `OPENBLAS_NUM_THREADS=1`) and compiled kernels (`numba.set_num_threads(1)`)
 unless a column says otherwise. The test suite
 never asserts a wall-clock time; these figures are the speed record. `bash benchmarks/run_all.sh`
-runs them all (about 1 h 40 min). The machine is a shared 2-core VM: the same code measured
+runs them all (about 2 hours). The machine is a shared 2-core VM: the same code measured
 between runs varies by up to a factor 1.5 (SLICOT itself gave 2,800-5,900 pulses/s), so compare
 the rows of one table, measured in the same run, rather than tables of different runs.
 """
