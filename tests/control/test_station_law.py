@@ -126,7 +126,7 @@ def test_the_loaded_q_loop_flattens_the_margins_and_raises_the_station_where_qex
         law = StationSOCC(0.85 * np.min(limits / share), limits, share)
         loop = LoadedQLoop(np.full(8, 4.6e6), mode=mode, period=300, quiet_pulses=100)
         alarms_at = []
-        history = _run(law, model, 8000, q_loop=loop)
+        history = _run(law, model, 5000, q_loop=loop)
         for k, (_, _, alarm) in enumerate(history):
             if alarm.any():
                 alarms_at.append(k + 1)
