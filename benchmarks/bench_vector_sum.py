@@ -64,7 +64,7 @@ def main(pulses=10_000):
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |", *rows, "",
              "Station voltage: the sum of the cavities' mean flattop fields times the active length (1.038 m). The "
              "loaded-Q loop learns from its first moves how far Qext moves the flattop field on this pulse (fill "
-             "500 us against a cavity time constant of about 780 us: a higher Qext also fills more slowly, so the "
+             "750 us against a field time constant 2 QL / w0 of about 1.1 ms: a higher Qext also fills more slowly, so the "
              "flattop mean hardly moves, its tilt does) and stands still below a sensitivity of 0.1 (docs/model.md)."]
     write_section("bench_vector_sum", "\n".join(lines))
 
