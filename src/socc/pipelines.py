@@ -346,6 +346,12 @@ def _vector_sum_lines(config, loop, arrays, tail, baselines):
         lines.append(f"Against the {k} (90 % of the weakest cavity's limiter value): {other:.1f} MV, "
                      f"SOCC gains {total - other:+.1f} MV ({total / other - 1:+.1%}).")
     law, couplers = loop.station_law, loop.coupler_loop
+    if law is not None:
+        without = law.voltage_without()
+        best = int(np.nanargmax(without))
+        lines.append(f"Advice: without {config.names[best]} (detuned, out of the vector sum) the station would reach "
+                     f"{without[best] - 1:+.1%} of its voltage at the limits the law has found"
+                     + (" — worth it." if without[best] > 1 else "; every cavity adds to the station."))
     if law is not None and couplers is not None and couplers.mode != "off":
         lines.append(f"Loaded-Q loop ({couplers.mode}): {len(couplers.audit)} proposals, {couplers.moves} moves; "
                      f"learnt sensitivity of the flattop field to Qext: {couplers.sensitivity:+.3f}.")

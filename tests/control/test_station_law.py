@@ -158,3 +158,13 @@ def test_the_loaded_q_loop_stands_still_where_qext_hardly_moves_the_flattop():
     assert any("standing still" in m.reason for m in loop.audit)
     assert loop.moves <= 8 * 2       # the first set of moves (or two) taught it
     assert model.hard == 0
+
+
+def test_the_law_says_what_taking_a_cavity_out_of_the_vector_sum_would_give():
+    limits = np.array([30.0, 30.0, 30.0, 12.0])     # one cavity far weaker than the distribution assumes
+    gain = np.ones(4)
+    law = StationSOCC(10.0, limits, gain / gain.mean())
+    without = law.voltage_without()
+    # all in: 4 x 12 MV/m; without the weak one: 3 x 30
+    assert without[3] == pytest.approx(3 * 30.0 / (4 * 12.0))
+    assert np.all(without[:3] == pytest.approx(3 * 12.0 / (4 * 12.0)))

@@ -186,6 +186,24 @@ class StationSOCC:
             per_cavity = np.where(share > 0, self.field_hard_max / np.where(share > 0, share, 1.0), np.inf)
         return float(min(np.min(per_cavity), self.station_hard_max))
 
+    def voltage_without(self) -> np.ndarray:
+        """For each cavity in the vector sum, the station's voltage at its limit estimate with that
+        cavity taken out (detuned, out of the vector sum: the paper's practice with a quenching
+        cavity), relative to the voltage with all in (``n S``, n the cavities in it); NaN for
+        cavities already out. Above 1: the station would gain by running without it."""
+        active = self.in_service
+        n = int(active.sum())
+        out = np.full(self.n, np.nan)
+        if n < 2:
+            return out
+        now = n * float(np.min(self.margins))
+        for c in np.flatnonzero(active):
+            rest = active.copy()
+            rest[c] = False
+            share = self._gain[rest] / self._gain[rest].mean()
+            out[c] = (n - 1) * float(np.min(self.field_limit[rest] / share)) / now
+        return out
+
     def rescale(self, factors, reason="couplers moved") -> None:
         """The cavities' fields per unit set point change by ``factors`` (array over cavities;
         coupler moves the caller made): taken at once, the set point backs off by
