@@ -296,8 +296,9 @@ class StationEngine:
             return None   # a cavity without a field: wait for a pulse where every cavity has one
         options = dict(self.config.socc)
         options.setdefault("max_rise", self.config.rise_limit)
+        options.setdefault("audit_size", 200)   # the audit log on disk keeps every write
         return StationSOCC(self.station_readback, limits, share, names=names, hard_max=np.maximum(hard, limits),
-                           station_hard_max=self.config.station_hard_max, audit_size=200, **options)
+                           station_hard_max=self.config.station_hard_max, **options)
 
     def _station(self, result, batch):
         """The station law on one decided pulse (vector-sum stations)."""
