@@ -128,3 +128,30 @@ def test_beam_the_station_does_not_publish_holds_the_set_points(station_pulses):
     assert engine.unrecorded_beam > 0
     assert all(r.unsure.all() and (r.status == "ok").all() and not r.alarm.any() for r in results)
     assert all(value <= engine.readback[c] + 1e-12 for r in results for c, value in r.writes.items())
+
+
+def test_a_vector_sum_engine_writes_the_station_set_point_only_when_every_cavity_is_judged():
+    rng = np.random.default_rng(12)
+    config = StationConfig.tesla(3, rng, names=("C1", "C2", "C3"), station_type="vector-sum")
+    station = Station(config, rng)
+    start = 0.85 * float(np.min(config.quench_limit / station.field_share()))
+    records = [station.step(start) for _ in range(40)]
+    service = ServiceConfig(cavities=config.names, limits=dict(zip(config.names, config.quench_limit)),
+                            detector={"reference_pulses": 10}, rise_limit=0.05, station_type="vector-sum")
+    engine = StationEngine(service, 1e6, mode="control", vector_sum=True)
+    engine.set_station_readback(start)
+    results = []
+    for k, record in enumerate(records):
+        present = [True, True, not 20 <= k < 25]   # C3's waveforms are missing for five pulses
+        result = engine.on_pulse(_assembled(k, record, present), now=k * 0.1)
+        if result.station_write is not None:
+            engine.set_station_readback(result.station_write)   # the station applies it
+        results.append(result)
+    assert all(not r.writes for r in results)                   # never a per-cavity write
+    written = [(k, r.station_write) for k, r in enumerate(results) if r.station_write is not None]
+    assert written and all(not 20 <= k < 25 for k, _ in written)    # none while C3 cannot be judged
+    values = [start] + [v for _, v in written]
+    assert np.all(np.diff(values) <= 0.05 + 1e-12) and values[-1] > start
+    last = results[-1]
+    assert np.isfinite(last.station_setpoint)
+    assert np.allclose(last.setpoint / last.station_setpoint, station.field_share(), rtol=0.03)
