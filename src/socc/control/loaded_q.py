@@ -162,7 +162,7 @@ class LoadedQLoop:
                 self.external_q[c] = target
                 self.moves += 1
         if made and proposals:
-            self._pending = (self.pulse, np.log(factors), np.log(law._gain))
+            self._pending = (self.pulse, np.log(factors), np.log(law.gains))
             law.rescale(factors ** self.sensitivity, f"{len(proposals)} couplers moved")
         return proposals
 
@@ -181,7 +181,7 @@ class LoadedQLoop:
             return
         # the gains after, without the rescale's prediction (measured since, fast): what the fields did
         dq = log_q - log_q.mean()
-        dg = np.log(law._gain) - log_gain
+        dg = np.log(law.gains) - log_gain
         dg = dg - dg.mean()
         denominator = float(np.sum(dq * dq))
         if denominator <= 0:
@@ -191,7 +191,7 @@ class LoadedQLoop:
         self.sensitivity = float(np.clip(np.mean(self.measured), -1.0, 1.0))
 
     def _margins_after(self, law, factors):
-        gain = law._gain * factors ** self.sensitivity
+        gain = law.gains * factors ** self.sensitivity
         active = law.in_service
         share = np.where(active, gain / gain[active].mean(), 0.0)
         with np.errstate(divide="ignore"):

@@ -152,6 +152,12 @@ class StationSOCC:
         return np.where(active, self._gain / self._gain[active].mean(), 0.0)
 
     @property
+    def gains(self) -> np.ndarray:
+        """Each cavity's relative field per unit drive (the shares before their normalisation
+        over the vector sum), as learnt; a copy."""
+        return self._gain.copy()
+
+    @property
     def setpoint(self) -> float:
         """The vector-sum set point, MV/m."""
         return self.law.setpoint
