@@ -162,7 +162,7 @@ def cmd_info(args) -> int:
 STATION_TYPES = ("per-cavity", "vector-sum")
 DEMO_BUDGET = 85e6  # bytes of waveforms in the per-cavity run's archive (all the demo writes: under 100 MB)
 DEMO_VECTOR_SUM_BUDGET = 3e6  # ... in the vector-sum run's
-DEMO_VECTOR_SUM_PULSES = 1000  # the vector-sum run of the demo (its law settles within some 500 pulses)
+DEMO_VECTOR_SUM_PULSES = 600  # the vector-sum run of the demo (its law settles within some 400 pulses)
 
 
 def cmd_demo(args) -> int:
@@ -180,7 +180,7 @@ def cmd_demo(args) -> int:
           "slow walk run on the same station for comparison); then the same cavities on one klystron under "
           "vector-sum control (European XFEL), where SOCC acts on the station's set point")
     per_cavity, vector_sum = {}, {}
-    vs_pulses = min(args.pulses, DEMO_VECTOR_SUM_PULSES)   # the station law settles within some 500 pulses
+    vs_pulses = min(args.pulses, DEMO_VECTOR_SUM_PULSES)
     with _progress(args.pulses * 3 + vs_pulses * 2, "demo") as bar:
         lines = run_station(args.cavities, args.pulses, seed=args.seed, output=archive, report=out, overwrite=True,
                             progress=bar.update, table=table, stats=per_cavity,
