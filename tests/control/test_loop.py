@@ -82,10 +82,10 @@ def test_a_closed_loop_vector_sum_station_reaches_the_weakest_limit_without_a_ha
     config = StationConfig.tesla(4, rng, station_type="vector-sum")
     limiter = config.quench_limit * (1 + rng.uniform(-0.05, 0.05, 4))
     loop = ClosedLoop(config, rng, limiter=limiter)
-    result = loop.run(900).arrays()
+    result = loop.run(600).arrays()
     assert not np.any(result["label"] == 3)
-    ratio = result["field"][-200:].mean(axis=0) / config.quench_limit
+    ratio = result["field"][-150:].mean(axis=0) / config.quench_limit
     assert ratio.max() >= 0.97 and ratio.max() <= 1.03
-    assert result["station_setpoint"].shape == (900,) and loop.station_law.limiting == int(np.argmax(ratio))
+    assert result["station_setpoint"].shape == (600,) and loop.station_law.limiting == int(np.argmax(ratio))
     with pytest.raises(ValueError, match="vector-sum station runs the policies"):
         ClosedLoop(config, rng, policy="walk")

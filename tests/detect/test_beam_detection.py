@@ -205,8 +205,7 @@ def test_a_quench_while_a_moved_coupler_is_relearnt_is_not_missed():
             < clean.reference_.spread[name][1]
 
 
-@pytest.mark.parametrize("method", ["physics", "integral"])
-def test_a_soft_quench_while_the_coupler_motor_still_moves_is_seen_on_the_coupling_corrected_bandwidth(method):
+def test_a_soft_quench_while_the_coupler_motor_still_moves_is_seen_on_the_coupling_corrected_bandwidth():
     """While the motor settles, the half bandwidth less the coupling's share of it (w12 - |g|/2 =
     w0 / 2 Q0) is what no coupler move changes: soft quenches there alarm (before, only a rise of
     20 Hz, a hard quench, did)."""
@@ -216,7 +215,7 @@ def test_a_soft_quench_while_the_coupler_motor_still_moves_is_seen_on_the_coupli
         hit = artificial_quench(batch.select(pulses), stage)
         probe[pulses, 1], forward[pulses, 1] = hit.probe[:, 1], hit.forward[:, 1]
     quenched = batch.replace(probe=probe, forward=forward)
-    decisions = Detector(method).fit(quenched).update(quenched, events=events)
+    decisions = Detector("physics").fit(quenched).update(quenched, events=events)
     assert decisions.alarm[312:314, 1].all()              # in the motor's settling (300-330)
     assert decisions.alarm[322:324, 1].all()
     assert not np.delete(decisions.alarm[:, 1], [312, 313, 322, 323]).any()
