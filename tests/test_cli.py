@@ -67,10 +67,12 @@ def test_bad_arguments_exit_2_with_one_line(argv, text, capsys, tmp_path, monkey
 def test_demo_writes_archive_report_and_figures(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--output", str(out), "--pulses", "120", "--cavities", "2"]) == 0
-    for name in ("run.h5", "pulse.png", "trend.png", "fig8_setpoints_1.png", "summary.html", "summary.md"):
+    for name in ("run.h5", "pulse.png", "trend.png", "fig8_setpoints_1.png", "summary.html", "summary.md",
+                 "station_voltage.png", "vector-sum.h5", "vector-sum/summary.md"):
         assert (out / name).stat().st_size > 500, name
     text = capsys.readouterr().out
     assert "SOCC gains" in text and "of the true limits" in text
+    assert "Both station types" in text and "vector sum, one klystron" in text
 
 
 def test_detect_writes_the_contract_table(tmp_path, capsys):

@@ -206,6 +206,14 @@ def cmd_demo(args) -> int:
     print("\n".join(lines))
     print("\n" + "\n".join(vs_lines[2:]))
     print("\n" + "\n".join(_station_types_table(per_cavity, vector_sum)))
+    from .report.control import station_voltage_figure
+
+    series = {}
+    for kind, stats in (("per-cavity RF", per_cavity), ("vector sum", vector_sum)):
+        for policy, voltage in stats.get("voltage_per_pulse", {}).items():
+            if policy in ("socc", "limiter"):
+                series[f"{kind}: {'SOCC' if policy == 'socc' else 'fixed limiter at 90 %'}"] = (voltage, policy)
+    station_voltage_figure(series, out / "station_voltage.png")
     size = archive.stat().st_size
     what = ("every pulse's waveforms" if args.full_waveforms or kept == len(pulse_id) else
             f"the waveforms of {kept} of {len(pulse_id)} pulses: every cavity's first detection, alarms and faults, "
@@ -213,7 +221,8 @@ def cmd_demo(args) -> int:
     total = sum(p.stat().st_size for p in out.iterdir() if p.is_file())
     print(f"\nwrote {total / 1e6:.0f} MB in {out}/: run.h5 ({size / 1e6:.0f} MB, {what}), pulses.csv (every pulse's "
           "decisions, set points, fields and truth), summary.html, summary.md, fig8_setpoints_*.png, pulse.png, trend.png, "
-          "vector-sum.h5 and vector-sum/ (the vector-sum station's run and report)")
+          "station_voltage.png (both station types side by side), vector-sum.h5 and vector-sum/ (the vector-sum "
+          "station's run and report)")
     return EXIT_OK
 
 

@@ -179,7 +179,8 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
     walk is a per-cavity policy: not run).
 
     ``stats``, a dict, receives ``station_voltage`` (MV over the last pulses of the summary, per
-    policy run: the sum of the mean flattop fields times the active length).
+    policy run: the sum of the mean flattop fields times the active length) and
+    ``voltage_per_pulse`` (MV, per policy run and controlled pulse).
     """
     from .cavity import StationConfig
     from .control import ClosedLoop
@@ -290,8 +291,11 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
     if stats is not None and loop.result.field:
         n = len(loop.result.field)
         tail = slice(max(n - 500, n // 2), n)
+        runs = {policy: loop.result, **results}
         stats["station_voltage"] = {name: float(np.array(r.field)[tail].mean(axis=0).sum() * config.cavity.active_length)
-                                    for name, r in {policy: loop.result, **results}.items()}
+                                    for name, r in runs.items()}
+        stats["voltage_per_pulse"] = {name: np.array(r.field).sum(axis=1) * config.cavity.active_length
+                                      for name, r in runs.items()}
     if report is not None:
         from pathlib import Path
 

@@ -9,7 +9,7 @@ import numpy as np
 from ..io.outputs import save_figure, write_text
 from .figures import _pyplot
 
-__all__ = ["setpoint_figure", "limits_figure", "write_run_report"]
+__all__ = ["setpoint_figure", "limits_figure", "station_voltage_figure", "write_run_report"]
 
 
 def setpoint_figure(result, true_limit, limiter, path, names, baselines=None, max_cavities=8):
@@ -54,6 +54,26 @@ def limits_figure(found, uncertainty, true_limit, path, names):
     ax.set_ylabel("found limit − true limit (MV/m)")
     ax.set_title("maintenance mode: quench limits found")
     ax.legend(frameon=False, fontsize=8)
+    save_figure(fig, path)
+    plt.close(fig)
+
+
+def station_voltage_figure(series, path, title="Station voltage per pulse: both station types, the same cavities"):
+    """The station's voltage (MV, the sum of the cavities' flattop fields times the active
+    length) per controlled pulse; ``series`` maps a label to ``(voltages, style)`` with style
+    ``"socc"`` or ``"limiter"``, and the labels name the station type (``per-cavity``/``vector sum``)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4.2), constrained_layout=True)
+    colours = {"per-cavity": "#1f77b4", "vector sum": "#dd8452"}
+    for label, (voltage, style) in series.items():
+        colour = next((c for key, c in colours.items() if key in label), "#333333")
+        ax.plot(np.arange(len(voltage)), voltage, color=colour, lw=1.2 if style == "socc" else 1.0,
+                ls="-" if style == "socc" else "--", label=label)
+    ax.set_xlabel("controlled pulse")
+    ax.set_ylabel("station voltage (MV)")
+    ax.set_title(title)
+    ax.legend(loc="lower right", fontsize=8, frameon=False)
+    ax.grid(alpha=0.3)
     save_figure(fig, path)
     plt.close(fig)
 
