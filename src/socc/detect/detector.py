@@ -48,7 +48,7 @@ DECAY_FEATURES = ("half_bandwidth_decay", "inverse_loaded_q")
 MIN_SPREAD = {
     "half_bandwidth": TWO_PI * 0.15, "half_bandwidth_late": TWO_PI * 0.15, "half_bandwidth_decay": TWO_PI * 0.15,
     "eigenvalue_real": TWO_PI * 0.05, "eigenvalue_imag": TWO_PI * 0.05, "inverse_loaded_q": 1e-10,
-    "half_bandwidth_integral": TWO_PI * 0.02,
+    "half_bandwidth_integral": TWO_PI * 0.02, "intrinsic_half_bandwidth": TWO_PI * 0.05,
     "detuning_step": TWO_PI * 1.0, "glitch": 0.5, "rf_stop": 1.0,
 }
 
@@ -183,9 +183,9 @@ class Detector(Params):
         out["eigenvalue_real"] = features.eigenvalue.real
         out["eigenvalue_imag"] = features.eigenvalue.imag
         out.update(fault_features(features))
-        # the physics half bandwidth, whatever the method: with the drive gain it gives the
-        # coupling-corrected half bandwidth judged while a coupler settles (_coupling_alarm)
-        out.setdefault("half_bandwidth", features.half_bandwidth)
+        # the half bandwidth less the coupling's share of it, w12 - |g|/2 = w0/(2 Q0), whatever
+        # the method: judged while a coupler settles (_coupling_alarm)
+        out["intrinsic_half_bandwidth"] = features.half_bandwidth - np.abs(features.drive_gain) / 2
         return out
 
     def _residuals(self, features):
@@ -417,20 +417,20 @@ class Detector(Params):
         """While a cavity re-learns after a coupler move: the half bandwidth less the coupling's
         share of it, ``w12 - |g| / 2`` (``g = 2 w12ext`` for a calibrated forward: what is left is
         ``w0 / (2 Q0)``, which no coupler move changes and every quench raises), against the
-        reference's, judged as the threshold evaluator judges a half bandwidth. A forward
+        reference's (its own spread: the errors of ``w12`` and ``g`` largely cancel in it, 0.013 Hz
+        against 0.05 Hz; floor 0.05 Hz), judged as the threshold evaluator judges a half bandwidth. A forward
         calibration that changes during a settling alarms too: it cannot be told from a quench
         there (a quench within the pulse also moves the fitted gain, its phase included), and an
         alarm then costs one back-off."""
         out = np.zeros(features.status.shape[1], bool)
         threshold = getattr(self.evaluator_, "threshold_", None)
         ref = self.reference_
-        if threshold is None or "half_bandwidth" not in ref.median or "drive_gain" not in ref.median:
+        name = "intrinsic_half_bandwidth"
+        if threshold is None or name not in ref.median:   # a reference saved before it was learnt
             return out
         with np.errstate(invalid="ignore"):
-            own = features.half_bandwidth[0] - np.abs(features.drive_gain[0]) / 2
-            nominal = ref.median["half_bandwidth"] - np.abs(ref.median["drive_gain"]) / 2
-            shift = own - nominal
-            z = shift / ref.spread["half_bandwidth"]
+            shift = features.half_bandwidth[0] - np.abs(features.drive_gain[0]) / 2 - ref.median[name]
+            z = shift / ref.spread[name]
             out = (z > threshold) & (shift > TWO_PI * getattr(self.evaluator_, "min_shift_hz_", 0.0))
         return out
 
