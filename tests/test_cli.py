@@ -55,6 +55,7 @@ def test_refuses_to_overwrite(tmp_path, capsys):
     (["simulate", "--sample-rate", "5", "-o", "x.h5"], "sample rate"),
     (["simulate"], "required"),
     (["info", "no-such-file.h5"], "no such file"),
+    (["simulate", "-o", "no-such-folder/x.h5"], "does not exist (no-such-folder); create it first"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_bad_arguments_exit_2_with_one_line(argv, text, capsys, tmp_path, monkeypatch):

@@ -63,6 +63,8 @@ def partial_output(path, inputs=(), *, overwrite=False, what="output"):
     note naming it, and it propagates.
     """
     path = check_output(path, inputs, overwrite=overwrite, what=what)
+    if not path.parent.is_dir():
+        raise OutputError(f"the folder of {what} {path} does not exist ({path.parent}); create it first")
     temporary = partial_path(path)
     if temporary.exists():  # a leftover of an earlier run of ours that did not finish
         temporary.unlink()
