@@ -183,16 +183,21 @@ def test_the_reference_follows_a_coupler_warming_and_still_sees_the_next_quench_
     assert score.quench_events >= 1 and score.detected_early == score.quench_events, score.events
 
 
+def _quenched_during_move(hits):
+    """``qext_station()`` with artificial quenches ``(pulses, stage)`` on cavity C2.M1."""
+    batch, events = qext_station()
+    probe, forward = batch.probe.copy(), batch.forward.copy()
+    for pulses, stage in hits:
+        hit = artificial_quench(batch.select(pulses), stage)
+        probe[pulses, 1], forward[pulses, 1] = hit.probe[:, 1], hit.forward[:, 1]
+    return batch, batch.replace(probe=probe, forward=forward), events
+
+
 def test_a_quench_while_a_moved_coupler_is_relearnt_is_not_missed():
     """After a logged move the cavity is re-learnt; meanwhile a hard quench while the motor moves
     (a rise no move can make) and a soft one once a few new rows are in still alarm, and neither
     enters the new reference."""
-    batch, events = qext_station()
-    probe, forward = batch.probe.copy(), batch.forward.copy()
-    for pulses, stage in ((slice(310, 312), 3), (slice(345, 347), 2)):
-        hit = artificial_quench(batch.select(pulses), stage)
-        probe[pulses, 1], forward[pulses, 1] = hit.probe[:, 1], hit.forward[:, 1]
-    quenched = batch.replace(probe=probe, forward=forward)
+    batch, quenched, events = _quenched_during_move(((slice(310, 312), 3), (slice(345, 347), 2)))
     detector = Detector().fit(quenched)
     decisions = detector.update(quenched, events=events)
     assert decisions.alarm[310:312, 1].all() and decisions.alarm[345:347, 1].all()
@@ -209,12 +214,7 @@ def test_a_soft_quench_while_the_coupler_motor_still_moves_is_seen_on_the_coupli
     """While the motor settles, the half bandwidth less the coupling's share of it (w12 - |g|/2 =
     w0 / 2 Q0) is what no coupler move changes: soft quenches there alarm (before, only a rise of
     20 Hz, a hard quench, did)."""
-    batch, events = qext_station()
-    probe, forward = batch.probe.copy(), batch.forward.copy()
-    for pulses, stage in ((slice(312, 314), 2), (slice(322, 324), 2)):
-        hit = artificial_quench(batch.select(pulses), stage)
-        probe[pulses, 1], forward[pulses, 1] = hit.probe[:, 1], hit.forward[:, 1]
-    quenched = batch.replace(probe=probe, forward=forward)
+    _, quenched, events = _quenched_during_move(((slice(312, 314), 2), (slice(322, 324), 2)))
     decisions = Detector("physics").fit(quenched).update(quenched, events=events)
     assert decisions.alarm[312:314, 1].all()              # in the motor's settling (300-330)
     assert decisions.alarm[322:324, 1].all()

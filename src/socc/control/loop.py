@@ -152,6 +152,10 @@ class ClosedLoop:
                 controller.update(bool(alarm[c]), valid=status[c] == "ok", field=field[c])
             else:
                 controller.update(bool(alarm[c]), valid=status[c] == "ok")
+        return self._record(record, setpoint, field, alarm, status, batch, decisions, with_truth)
+
+    def _record(self, record, setpoint, field, alarm, status, batch, decisions, with_truth):
+        """Keep one controlled pulse in the result; ``(batch, truth or None, decisions)``."""
         self.result.setpoint.append(setpoint)
         self.result.field.append(field)
         self.result.label.append(record.label)
@@ -186,15 +190,9 @@ class ClosedLoop:
                 self._events = [(record.pulse_index + 1, m.cavity, "coupler-move") for m in made]
         else:
             self.controllers[0].update(bool(alarm.any()), valid=bool(np.all(status == "ok")))
-        self.result.setpoint.append(record.setpoint)
         self.result.station_setpoint.append(setpoint)
         self.result.external_q.append(record.external_q)
-        self.result.field.append(field)
-        self.result.label.append(record.label)
-        self.result.alarm.append(alarm)
-        self.result.status.append(status)
-        truth = Truth.from_records([record], self.config.quench_limit) if with_truth else None
-        return batch, truth, decisions
+        return self._record(record, record.setpoint, field, alarm, status, batch, decisions, with_truth)
 
     def run(self, n_pulses, progress=None, sink=None):
         """Reference, then ``n_pulses`` controlled pulses; ``sink(batch, truth, decisions)`` sees each."""
