@@ -249,3 +249,16 @@ def test_a_lost_first_set_point_update_is_read_with_a_get_and_the_cavity_control
         until(lambda: any(c == 0 for c, _, _ in station.writes), timeout=90, what="a write to the first cavity")
     assert dropped
     assert any("C1:SP" in r.getMessage() and "read with a get" in r.getMessage() for r in caplog.records)
+
+
+def test_the_ioc_truth_file_has_every_served_pulse_the_last_included(tmp_path):
+    """The IOC writes a pulse's truth just before firing the next (its bookkeeping stays out of
+    the time in which a service decides the pulse); the last pulse's is written on stopping."""
+    from socc.io.truth_file import read_truth_file
+
+    ioc = SimulatedIOC(PREFIX, 2, seed=3, rate=100.0, pulses=7, truth=tmp_path / "truth.h5", isolate=True)
+    ioc.run()
+    pulse_id, _, setpoint, truth = read_truth_file(tmp_path / "truth.h5")
+    assert ioc.served == 7
+    assert list(pulse_id) == list(range(pulse_id[0], pulse_id[0] + 7))
+    assert truth.label.shape == (7, 2) and np.isfinite(setpoint).all()

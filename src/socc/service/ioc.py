@@ -213,8 +213,6 @@ class SimulatedIOC:
         """Serve until ``pulses`` are done or :meth:`stop`."""
         from p4p.server import Server
 
-        from ..truth import Truth
-
         truth = None
         if self.truth_path is not None:
             from ..io.truth_file import TruthWriter
@@ -223,6 +221,7 @@ class SimulatedIOC:
         kws = {"isolate": True} if self.isolate else (
             {} if self.server_conf is None else {"conf": self.server_conf, "useenv": False})
         complete = False
+        pending = None   # the last pulse fired, its truth written before the next fires
         try:
             with Server(providers=[self.pvs], **kws) as server:
                 self.server = server
@@ -237,19 +236,27 @@ class SimulatedIOC:
                     delay = start + index / self.rate - time.monotonic()
                     if delay > 0 and self.stopping.wait(delay):
                         break
-                    pulse_id, when, setpoint, record = self._fire(index)
-                    if truth is not None and record is not None:
-                        seconds = when["secondsPastEpoch"] + when["nanoseconds"] * 1e-9
-                        timing = self.config.timing
-                        field = np.abs(record.probe[:, timing.fill_end:timing.flattop_end]).mean(axis=1)
-                        truth.append(pulse_id, seconds, record.setpoint, Truth.from_records([record], self.config.quench_limit),
-                                     field)
+                    if truth is not None and pending is not None:
+                        self._write_truth(truth, *pending)  # the last pulse's, before this one fires
+                    pending = self._fire(index)
                     index += 1
                     self.served = index
                 complete = self.pulses is not None and index >= self.pulses
         finally:
             if truth is not None:
+                if pending is not None:
+                    self._write_truth(truth, *pending)
                 truth.close(complete=complete)
+
+    def _write_truth(self, truth, pulse_id, when, setpoint, record):
+        from ..truth import Truth
+
+        if record is None:
+            return
+        seconds = when["secondsPastEpoch"] + when["nanoseconds"] * 1e-9
+        timing = self.config.timing
+        field = np.abs(record.probe[:, timing.fill_end:timing.flattop_end]).mean(axis=1)
+        truth.append(pulse_id, seconds, record.setpoint, Truth.from_records([record], self.config.quench_limit), field)
 
     def stop(self):
         self.stopping.set()
