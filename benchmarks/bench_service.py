@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -123,6 +124,7 @@ def main(argv=None):
     tail = slice(len(pulse_id) - 1200, len(pulse_id))
     ratio = field[tail].mean(axis=0) / labels.quench_limit
     hard = int((labels.label == 3).sum())
+    shutil.rmtree(work)   # the archives of 10 minutes are some 8 GB (kept, with the logs, when a step fails)
     when = np.array([t for t, _ in latencies])
     latency = np.array([v for _, v in latencies])
     first = when[0] if len(when) else 0.0

@@ -220,3 +220,26 @@ def test_a_soft_quench_while_the_coupler_motor_still_moves_is_seen_on_the_coupli
     assert decisions.alarm[322:324, 1].all()
     assert not np.delete(decisions.alarm[:, 1], [312, 313, 322, 323]).any()
     assert not decisions.alarm[:, [0, 2]].any()
+
+
+def test_a_q0_drop_below_the_half_bandwidths_resolution_alarms_on_the_intrinsic_half_bandwidth():
+    """Q0 of one cavity falls from ~1e10 to 1e9 for ten pulses: w0/(2 Q0) rises by ~0.6 Hz, below
+    the smallest alarming rise of the half bandwidth (1 Hz, and 8 of its 0.15 Hz floors), but
+    the intrinsic half bandwidth w12 - |g|/2, some ten times quieter, sees it on every pulse."""
+    rng = np.random.default_rng(5)
+    config, scenario = make_scenario("nominal", 3, rng)
+    station = Station(config, rng)
+    nominal_q0 = config.intrinsic_q[1]
+    records = []
+    for i in range(400):
+        config.intrinsic_q[1] = 1e9 if 300 <= i < 310 else nominal_q0
+        records.append(station.step(scenario.plan(i)[0]))
+    batch = records_to_batch(records, config)
+    detector = Detector().fit(batch)
+    decisions = detector.update(batch)
+    rise_hz = 1.3e9 / 2 * (1 / 1e9 - 1 / nominal_q0)
+    assert 0.5 < rise_hz < 0.7
+    w12_rise = (decisions.half_bandwidth[300:310, 1] - detector.reference_.median["half_bandwidth"][1]) / (2 * np.pi)
+    assert np.all(w12_rise < 1.0)                        # the half bandwidth alone could not alarm
+    assert decisions.alarm[300:310, 1].all()
+    assert not np.delete(decisions.alarm[:, 1], range(300, 310)).any() and not decisions.alarm[:, [0, 2]].any()

@@ -476,10 +476,12 @@ class Detector(Params):
         score, alarm = self.evaluator_.evaluate(features, residuals)
         fault = name_faults(features, self.reference_, batch.sample_time)
         coupling = np.isin(fault, COUPLING_FAULTS)
-        if features.method == "integral" and coupling.any() and getattr(self.evaluator_, "name", "") == "threshold":
-            # the integral half bandwidth is read at the reference's drive gain: a named change of
-            # the coupling (forward calibration, Qext) moves it; there the other features decide
-            others = tuple(k for k in features.quench_features() if k != "half_bandwidth_integral")
+        gain_bound = {"integral": "half_bandwidth_integral", "physics": "intrinsic_half_bandwidth"}.get(features.method)
+        if gain_bound is not None and coupling.any() and getattr(self.evaluator_, "name", "") == "threshold":
+            # the integral half bandwidth is read at the reference's drive gain, the intrinsic one
+            # less the pulse's: a named change of the coupling (forward calibration, Qext) moves
+            # them; there the other features decide
+            others = tuple(k for k in features.quench_features() if k != gain_bound)
             other_score, other_alarm = self.evaluator_.evaluate(features, residuals, only=others)
             score = np.where(coupling, other_score, score)
             alarm = np.where(coupling, other_alarm, alarm)

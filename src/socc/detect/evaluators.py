@@ -69,6 +69,11 @@ def explained(features, reference, accept_sigmas):
     return quiet
 
 
+#: the smallest rise of a feature quieter than the half bandwidth (noise floor 0.15 Hz), as a
+#: share of ``min_shift_hz``: its floor over the half bandwidth's (0.05 / 0.15 Hz)
+SHIFT_SCALE = {"intrinsic_half_bandwidth": 1.0 / 3.0}
+
+
 class ThresholdEvaluator(Params):
     """Alarm when a quench feature rises ``threshold`` robust sigmas and ``min_shift_hz`` above nominal.
 
@@ -78,7 +83,7 @@ class ThresholdEvaluator(Params):
         Robust standard deviations (1.4826 MAD of the reference) above the median, > 0.
     min_shift_hz : float
         Smallest rise of the half bandwidth, Hz, >= 0 (so a very quiet reference does not turn
-        noise into alarms).
+        noise into alarms); a quieter feature's is a share of it (:data:`SHIFT_SCALE`).
     """
 
     name = "threshold"
@@ -104,7 +109,7 @@ class ThresholdEvaluator(Params):
             if only is not None and name not in only:
                 continue
             scores.append(z)
-            alarms.append((z > self.threshold_) & (shift > TWO_PI * self.min_shift_hz_))
+            alarms.append((z > self.threshold_) & (shift > TWO_PI * self.min_shift_hz_ * SHIFT_SCALE.get(name, 1.0)))
         stacked = np.stack(scores)
         score = np.max(np.where(np.isfinite(stacked), stacked, -np.inf), axis=0)
         score = np.where(np.isfinite(score), score, 0.0)

@@ -6,7 +6,8 @@ One call computes, for every (pulse, cavity), what each detection method needs:
   equation (with the pulse's own drive gain, so a forward-calibration change does not move
   it), cleaned of outlier samples (a probe glitch), and its ``|V|^2``-weighted means over the
   RF pulse, over its last quarter (where a quench grows) and over the first 150 us of the
-  decay (where a normal-conducting zone lingers), plus the decay fit of the loaded Q. None of
+  decay (where a normal-conducting zone lingers), plus the decay fit of the loaded Q and the
+  intrinsic half bandwidth ``w12 - |g|/2 = w0/(2 Q0)`` (blind to the coupling). None of
   them depends on the detuning; the physics detector therefore sees at least what the loaded-Q
   detector sees, and the in-pulse growth before it.
 * ``subspace`` / ``greybox``: the eigenvalue ``lambda_1`` of the identified model (eq. 6).
@@ -59,7 +60,8 @@ class PulseFeatures:
         """The features whose increase means a quench, per method."""
         if self.method == "physics":
             return {"half_bandwidth": self.half_bandwidth, "half_bandwidth_late": self.half_bandwidth_late,
-                    "half_bandwidth_decay": self.half_bandwidth_decay, "inverse_loaded_q": 1.0 / self.loaded_q}
+                    "half_bandwidth_decay": self.half_bandwidth_decay, "inverse_loaded_q": 1.0 / self.loaded_q,
+                    "intrinsic_half_bandwidth": self.half_bandwidth - np.abs(self.drive_gain) / 2}
         if self.method == "loaded-q":
             return {"inverse_loaded_q": 1.0 / self.loaded_q}
         if self.method == "integral":
