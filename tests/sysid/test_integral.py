@@ -50,21 +50,46 @@ def test_the_beam_as_a_known_input():
     assert abs(blind["half_bandwidth"] + LAM.real) > 2 * np.pi * 10
 
 
-def test_spread_ten_times_below_physics_and_within_3x_of_the_cramer_rao_bound():
-    """Probe noise 1e-3 of the flattop (complex, E|n|^2 = sigma^2): the bound for w12 with the
-    drive known is sigma^2 / 2 / sum |dV/dw12|^2 (the inverse Fisher information over w12 and
-    dw). The energy form gives up the information the detuning carries (that is what makes it
-    blind to a detuning swing): 2.4x the bound, measured, against physics' 60x."""
+def _zoh(lam, forward, v0=0j, first=0):
+    """The exact pulse of dV/dt = lambda V + G F from V[first] = v0 (the drive held fixed)."""
+    v = np.zeros(N, complex)
+    v[first] = v0
+    p, q = np.exp(lam * TS), (np.exp(lam * TS) - 1) / lam
+    for k in range(first, N - 1):
+        v[k + 1] = p * v[k] + q * G * forward[k]
+    return v
+
+
+def _bound(columns, sigma):
+    """sqrt of the (0, 0) element of the inverse Fisher information, complex noise E|n|^2 = sigma^2."""
+    J = np.stack(columns, axis=1)
+    return np.sqrt(np.linalg.inv((2 / sigma**2) * np.real(J.conj().T @ J))[0, 0])
+
+
+def test_spread_ten_times_below_physics_and_at_the_cramer_rao_bound_of_its_model():
+    """Probe noise 1e-3 of the flattop. Two Cramer-Rao bounds for w12, the drive known (docs/methods.md):
+    everything known (w12, dw free; the cavity empty at the RF start), and the estimator's model
+    (the field at its first usable sample, 5 % of the peak, unknown: it fits that offset; samples
+    from there on). The second is some 20 % above the first (what the first samples of the fill
+    say); the estimator is at the second and 1.22x the first. (With the detuning free on every
+    sample instead of constant, the first bound moves by 0.3 %: the phase says nothing about w12.)"""
     forward, probe, _ = pulse()
-    eps = 1e-3
-    jac = np.stack([(pulse(LAM - eps)[1] - probe) / eps, (pulse(LAM + 1j * eps)[1] - probe) / eps], axis=1)
-    sigma = 1e-3 * 23.0
-    bound = np.sqrt(np.linalg.inv((2 / sigma**2) * np.real(jac.conj().T @ jac))[0, 0])
+    eps, sigma = 1e-3, 1e-3 * 23.0
+    d_w12, d_dw = (_zoh(LAM - eps, forward) - probe) / eps, (_zoh(LAM + 1j * eps, forward) - probe) / eps
+    full = _bound([d_w12, d_dw], sigma)
+    first = int(np.flatnonzero(np.abs(probe) > 0.05 * np.abs(probe).max())[0])
+    carried = np.where(np.arange(N) >= first, np.exp(LAM * TS) ** np.clip(np.arange(N) - first, 0, None), 0)
+    window = slice(first, N)
+    model = _bound([(d_w12 - carried * d_w12[first])[window], (d_dw - carried * d_dw[first])[window],
+                    carried[window], 1j * carried[window]], sigma)
+    assert_allclose(_zoh(LAM, forward, probe[first], first)[window], probe[window], rtol=1e-9)  # the model holds
     rng = np.random.default_rng(5)
-    noisy = probe + sigma * (rng.normal(size=(600, N)) + 1j * rng.normal(size=(600, N))) / np.sqrt(2)
+    noisy = probe + sigma * (rng.normal(size=(1500, N)) + 1j * rng.normal(size=(1500, N))) / np.sqrt(2)
     ours = np.std(integral_fit(noisy, np.broadcast_to(forward, noisy.shape), TS, G)["half_bandwidth"])
     theirs = np.std(physics_fit(noisy, np.broadcast_to(forward, noisy.shape), TS)["half_bandwidth"])
-    assert bound < ours < 3.0 * bound
+    assert 1.1 * full < model < 1.3 * full
+    assert 0.95 * model < ours < 1.05 * model        # at the bound of its model (1500 pulses: +-2 %)
+    assert ours < 1.3 * full
     assert ours < 0.1 * theirs
     assert ours / (2 * np.pi) < 0.05      # Hz: the issue's target, here at 1e-3 noise
 
