@@ -122,11 +122,10 @@ def test_eigenvalues_equal_slicot_on_random_mimo_systems(seed):
 def hard_systems():
     """500 data sets, 125 in each band of sigma_(n+1) / sigma_n (0-0.8, 0.8-0.9, 0.9-0.99,
     0.99-0.999), sigma_n / sigma_1 down to 1e-4, with SLICOT's eigenvalues and singular values."""
-    from random_systems import systems_in_bands
+    from random_systems import PICKS, SEED, slicot_singular_values, systems_at
 
-    items = systems_in_bands(np.random.default_rng(20261217), 125, lambda u, y, n, s: _slicot(u, y, n, s)[1])
     out = []
-    for band, u, y, order, block_rows, sigma in items:
+    for band, u, y, order, block_rows, sigma in systems_at(SEED, PICKS, slicot_singular_values):
         (A, *_), _ = _slicot(u, y, order, block_rows)
         out.append((band, u, y, order, block_rows, sigma, np.linalg.eigvals(A)))
     return out
