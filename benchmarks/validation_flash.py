@@ -157,6 +157,22 @@ def main():
         f"difference {ratio:.2%}; detuning median difference {dw_diff:.1f} Hz once the sign convention is",
         "mapped (LLRFLibsPy's `dw_pul` is `w_RF - w_cavity`, socc's detuning `w_cavity - w_RF`).",
     ]
+    lines += [
+        "",
+        "## Beam, couplers and drifts: what real data here can and cannot check",
+        "",
+        "- *Checked:* the beam term of the cavity equation, on the processed pulse with beam above (the",
+        "  beam drive enters socc's traces as LLRFLibsPy's does), and that the estimators and the",
+        "  calibration hold on a real pulse. The FLASH 2008 pulse carries a beam window of 5 us",
+        "  (samples 510-515, no current recorded): too short to load the cavities measurably.",
+        "- *Not checked on real data:* false-alarm rates through beam transitions and charge changes,",
+        "  Qext moves and coupler drift, day-long detuning and temperature drifts, and the",
+        "  unrecorded-beam status. They need many consecutive pulses of a station (an archive with",
+        "  beam switched on and off, a logged coupler move); the two files here are single pulses.",
+        "  Those figures come from socc's simulator (docs/benchmarks.md, `bench_beam.py`; docs/model.md",
+        "  gives the beam and coupler models with their sources) and are to be re-measured on a",
+        "  station archive (`socc evaluate` with the archive's `/events` and `beam_current`).",
+    ]
     DOC.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
