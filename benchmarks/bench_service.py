@@ -152,7 +152,7 @@ def main(argv=None):
              f"| hard quenches | {hard} | 0 |",
              f"| SIGTERM to exit of `socc serve` (archive closed) | {shutdown_s:.1f} s, exit status {shutdown} | "
              "seconds, 0 |", "",
-             "Where the latency goes (a trace of the engine thread, 32 cavities): deciding 7.4 ms (features 3.3, "
+             "Where the latency went in an earlier run (a trace of the engine thread, 32 cavities, p50 10.8 ms: this VM's speed varies by up to 2x between runs): deciding 7.4 ms (features 3.3, "
              "the laws and the assembly into a batch the rest), posting the ~160 decision PVs 2.5 ms, the wait "
              "for the engine thread 0.8 ms. The two cores of this machine share hardware: the decision slows from "
              "4.5 to 7.3 ms in-process while the other core multiplies matrices. Until the IOC wrote each pulse's "
