@@ -165,6 +165,19 @@ DEMO_VECTOR_SUM_BUDGET = 3e6  # ... in the vector-sum run's
 DEMO_VECTOR_SUM_PULSES = 600  # the vector-sum run of the demo (its law settles within some 400 pulses)
 
 
+_BACKGROUND = []   # the child compiling the feature kernel, if one was started (kept: not reaped early)
+
+
+def _compile_in_background() -> None:
+    """On a first run, the detector's largest kernel compiles in a second process meanwhile
+    (``socc._background_compile``)."""
+    from . import _background_compile
+
+    child = _background_compile.start()
+    if child is not None:
+        _BACKGROUND.append(child)
+
+
 def cmd_demo(args) -> int:
     from .io import open_archive
     from .io.keep import read_pulse_table
@@ -172,6 +185,7 @@ def cmd_demo(args) -> int:
     from .report import pulse_figure, trend_figure
     from .cavity import PulseTiming
 
+    _compile_in_background()
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     archive, table = out / "run.h5", out / "pulses.csv"
@@ -294,6 +308,7 @@ def cmd_detect(args) -> int:
         raise _UsageError(f"socc detect: error: {error}") from None
     if args.threshold is not None and evaluator != "threshold":
         raise _UsageError(f"socc detect: error: --threshold applies to the threshold evaluator, not {evaluator!r}")
+    _compile_in_background()
     if _many(args):
         from .scale import detect_many
 
@@ -337,6 +352,7 @@ def cmd_evaluate(args) -> int:
             parse_method(spec)
         except ValueError as error:
             raise _UsageError(f"socc evaluate: error: --methods: {error}") from None
+    _compile_in_background()
     if _many(args, output_is_folder=True):
         from .scale import evaluate_many
 
