@@ -135,10 +135,12 @@ def main():
     lines += ["", "Where the first run's time goes: numba compiles each kernel function it meets (type inference and "
               "LLVM), 0.3-1 s per function for socc's ~35 detection functions whatever their size; numba's "
               "`parallel=True` added ~5 s per kernel and is gone (thread runs, `socc/_threads.py`), scikit-learn "
-              "and scipy.linalg are no longer imported by every command. Below ~10 s for the first detect numba "
-              "cannot go on this CPU; the way there is an ahead-of-time compiled extension for the per-pulse "
-              "kernels (C++ or Cython, wheels from cibuildwheel), with the numba code kept as the reference "
-              "it is pinned to in the tests: proposed, not built."]
+              "and scipy.linalg are no longer imported by every command. numba compiles one function at a time "
+              "per process: `socc detect`, `evaluate` and `demo` compile the largest kernel "
+              "(`_features_run`, met last) in a second process while the first compiles the scan and the energy "
+              "fit (`socc/_background_compile.py`; 12.3 s -> 7.3 s for the first detect, 45.7 s -> 40.7 s for "
+              "the demo); this table is the first process's. An ahead-of-time compiled extension would "
+              "remove the compile altogether (proposed, not built)."]
     body = "\n".join(lines)
     print(body)
     write_section("bench_startup", body)
