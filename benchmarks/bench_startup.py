@@ -136,7 +136,7 @@ def main():
               "LLVM), 0.3-1 s per function for socc's ~35 detection functions whatever their size; numba's "
               "`parallel=True` added ~5 s per kernel and is gone (thread runs, `socc/_threads.py`), scikit-learn "
               "and scipy.linalg are no longer imported by every command. numba compiles one function at a time "
-              "per process: `socc detect`, `evaluate` and `demo` compile the largest kernel "
+              "per process: `socc detect`, `evaluate`, `run` and `demo` compile the largest kernel "
               "(`_features_run`, met last) in a second process while the first compiles the scan and the energy "
               "fit (`socc/_background_compile.py`; 12.3 s -> 7.3 s for the first detect, 45.7 s -> 40.7 s for "
               "the demo); this table is the first process's. An ahead-of-time compiled extension would "

@@ -170,7 +170,7 @@ _BACKGROUND = []   # the child compiling the feature kernel, if one was started 
 
 def _compile_in_background() -> None:
     """On a first run, the detector's largest kernel compiles in a second process meanwhile
-    (``socc._background_compile``)."""
+    (``socc._background_compile``): ``detect``, ``evaluate``, ``run`` and ``demo``."""
     from . import _background_compile
 
     child = _background_compile.start()
@@ -403,6 +403,7 @@ def cmd_run(args) -> int:
         raise _UsageError("socc run: error: --mode find-limit searches each cavity's limit: it needs --station per-cavity")
     if args.coupler_loop != "off" and args.station != "vector-sum":
         raise _UsageError("socc run: error: --coupler-loop is for --station vector-sum")
+    _compile_in_background()
     n_runs = 1 + (0 if args.mode != "operate" or args.no_baselines else 1 if args.station == "vector-sum" else 2)
     with _progress(args.pulses * n_runs, f"run ({args.mode})") as bar:
         lines = run_station(args.cavities, args.pulses, seed=args.seed, mode=args.mode, output=output, report=report,
