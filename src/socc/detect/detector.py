@@ -183,9 +183,8 @@ class Detector(Params):
         out["eigenvalue_real"] = features.eigenvalue.real
         out["eigenvalue_imag"] = features.eigenvalue.imag
         out.update(fault_features(features))
-        # the half bandwidth less the coupling's share of it, w12 - |g|/2 = w0/(2 Q0), whatever
-        # the method: judged while a coupler settles (_coupling_alarm)
-        out["intrinsic_half_bandwidth"] = features.half_bandwidth - np.abs(features.drive_gain) / 2
+        # whatever the method: judged while a coupler settles (_coupling_alarm)
+        out["intrinsic_half_bandwidth"] = features.intrinsic_half_bandwidth
         return out
 
     def _residuals(self, features):
@@ -429,7 +428,7 @@ class Detector(Params):
         if threshold is None or name not in ref.median:   # a reference saved before it was learnt
             return out
         with np.errstate(invalid="ignore"):
-            shift = features.half_bandwidth[0] - np.abs(features.drive_gain[0]) / 2 - ref.median[name]
+            shift = features.intrinsic_half_bandwidth[0] - ref.median[name]
             z = shift / ref.spread[name]
             out = (z > threshold) & (shift > TWO_PI * getattr(self.evaluator_, "min_shift_hz_", 0.0))
         return out

@@ -56,12 +56,18 @@ class PulseFeatures:
     f0_hz: float = 1.3e9
     half_bandwidth_integral: np.ndarray | None = None   # ``integral``: the energy balance in integral form
 
+    @property
+    def intrinsic_half_bandwidth(self) -> np.ndarray:
+        """``w12 - |g|/2`` (rad/s): the half bandwidth less the coupling's share of it (``|g|/2 =
+        w_ext`` for a calibrated forward wave), ``w0 / (2 Q0)``, which no coupler changes."""
+        return self.half_bandwidth - np.abs(self.drive_gain) / 2
+
     def quench_features(self) -> dict:
         """The features whose increase means a quench, per method."""
         if self.method == "physics":
             return {"half_bandwidth": self.half_bandwidth, "half_bandwidth_late": self.half_bandwidth_late,
                     "half_bandwidth_decay": self.half_bandwidth_decay, "inverse_loaded_q": 1.0 / self.loaded_q,
-                    "intrinsic_half_bandwidth": self.half_bandwidth - np.abs(self.drive_gain) / 2}
+                    "intrinsic_half_bandwidth": self.intrinsic_half_bandwidth}
         if self.method == "loaded-q":
             return {"inverse_loaded_q": 1.0 / self.loaded_q}
         if self.method == "integral":

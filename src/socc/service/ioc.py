@@ -248,7 +248,7 @@ class SimulatedIOC:
                     self._write_truth(truth, *pending)
                 truth.close(complete=complete)
 
-    def _write_truth(self, truth, pulse_id, when, setpoint, record):
+    def _write_truth(self, truth, pulse_id, when, _setpoint, record):  # (a _fire result)
         from ..truth import Truth
 
         if record is None:
