@@ -58,3 +58,61 @@ def runs(batch: int) -> int:
 def run_bounds(run, n_runs, batch):
     """``[lo, hi)`` of run ``run`` of ``n_runs`` over ``batch`` items."""
     return run * batch // n_runs, (run + 1) * batch // n_runs
+
+
+def read_ahead(items, depth: int = 2):
+    """Iterate over ``items`` produced on a second thread, up to ``depth`` items ahead.
+
+    For a producer whose work is compiled code that releases the GIL (the simulator's station
+    kernel), so that it runs while the consumer writes the previous items (HDF5). An exception
+    of the producer is raised here, in the consumer, at the item where it happened. Closing the
+    generator (the consumer stopped: Ctrl-C, an error, ``break``) stops the producer after the
+    item it is making. With one core (``NUMBA_NUM_THREADS=1``) it is plain iteration.
+    """
+    if config.NUMBA_NUM_THREADS <= 1 or depth < 1:
+        yield from items
+        return
+    import queue
+
+    buffer = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def produce():
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        buffer.put((item, None), timeout=0.05)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            outcome = (done, None)
+        except BaseException as error:  # raised in the consumer
+            outcome = (done, error)
+        finally:
+            close = getattr(items, "close", None)
+            if close is not None:  # a generator's own clean-up, on this thread
+                close()
+        while not stop.is_set():
+            try:
+                buffer.put(outcome, timeout=0.05)
+                return
+            except queue.Full:
+                continue
+
+    producer = threading.Thread(target=produce, name="socc-read-ahead", daemon=True)
+    producer.start()
+    try:
+        while True:
+            item, error = buffer.get()
+            if item is done:
+                if error is not None:
+                    raise error
+                return
+            yield item
+    finally:
+        stop.set()
+        producer.join()

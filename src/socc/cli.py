@@ -100,11 +100,13 @@ def _simulate_chunks(args, progress=None):
 
 
 def cmd_simulate(args) -> int:
+    from ._threads import read_ahead
     from .io import check_output, record
 
     output = check_output(args.output, overwrite=args.overwrite, what="archive")
     with _progress(args.pulses, "simulate") as bar:
         config, scenario, chunks = _simulate_chunks(args)
+        chunks = read_ahead(chunks)  # the next pulses are simulated while these are written
         events = None if args.no_events else (
             lambda: [(index, config.names[c], kind) for index, c, kind in scenario.events])
         n = record(chunks, output, overwrite=args.overwrite, progress=bar.update, events=events,
@@ -655,8 +657,10 @@ def main(argv=None) -> int:
             args = build_parser().parse_args(argv)
             if args.func is not cmd_info:   # commands that run kernels say when they compile them
                 from ._compile_notice import install
+                from ._memory import keep_freed_memory
 
                 install()
+                keep_freed_memory()  # a pulse's arrays reuse the last pulse's pages (socc/_memory.py)
             return args.func(args)
     except _UsageError as error:
         print(str(error), file=sys.stderr)

@@ -177,3 +177,14 @@ def test_a_vector_sum_station_shares_its_one_set_point_by_its_fixed_distribution
         station.step(np.full(8, 20.0))
     with pytest.raises(PulseValueError, match="power_ratio needs 8 positive"):
         StationConfig.tesla(8, rng, power_ratio=np.r_[np.ones(7), -1.0])
+
+
+def test_noise_table_is_the_normal_quantile():
+    from scipy.special import ndtri
+
+    from socc.cavity.noise import TABLE
+
+    levels = TABLE.size
+    quantiles = ndtri((np.arange(levels) + 0.5) / levels)
+    assert_allclose(TABLE, quantiles / quantiles.std(), rtol=1e-14, atol=1e-15)
+    assert TABLE.std() == pytest.approx(1.0, abs=1e-15) and abs(TABLE.mean()) < 1e-15

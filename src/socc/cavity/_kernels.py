@@ -51,22 +51,38 @@ def mode_response(field_squared, phi, gam, initial):
     """Detuning (rad/s) of mechanical modes driven by ``|V|^2``, from state ``initial``.
 
     field_squared (n_cav, n_samples); phi (n_cav, n_modes, 2, 2); gam (n_cav, n_modes, 2);
-    initial (n_cav, n_modes, 2).
+    initial (n_cav, n_modes, 2). The cavities are the inner loop (independent, so it
+    vectorises; over samples each step waits for the one before).
     """
     n_cav, n_samples = field_squared.shape
     n_modes = phi.shape[1]
     out = np.zeros((n_cav, n_samples))
-    for c in range(n_cav):
-        for m in range(n_modes):
-            x0 = initial[c, m, 0]
-            x1 = initial[c, m, 1]
-            for k in range(n_samples):
-                out[c, k] += x0
+    x0 = np.empty(n_cav)
+    x1 = np.empty(n_cav)
+    p00 = np.empty(n_cav)
+    p01 = np.empty(n_cav)
+    p10 = np.empty(n_cav)
+    p11 = np.empty(n_cav)
+    g0 = np.empty(n_cav)
+    g1 = np.empty(n_cav)
+    for m in range(n_modes):
+        for c in range(n_cav):
+            x0[c] = initial[c, m, 0]
+            x1[c] = initial[c, m, 1]
+            p00[c] = phi[c, m, 0, 0]
+            p01[c] = phi[c, m, 0, 1]
+            p10[c] = phi[c, m, 1, 0]
+            p11[c] = phi[c, m, 1, 1]
+            g0[c] = gam[c, m, 0]
+            g1[c] = gam[c, m, 1]
+        for k in range(n_samples):
+            for c in range(n_cav):
+                a = x0[c]
+                b = x1[c]
                 u = field_squared[c, k]
-                y0 = phi[c, m, 0, 0] * x0 + phi[c, m, 0, 1] * x1 + gam[c, m, 0] * u
-                y1 = phi[c, m, 1, 0] * x0 + phi[c, m, 1, 1] * x1 + gam[c, m, 1] * u
-                x0 = y0
-                x1 = y1
+                out[c, k] += a
+                x0[c] = p00[c] * a + p01[c] * b + g0[c] * u
+                x1[c] = p10[c] * a + p11[c] * b + g1[c] * u
     return out
 
 
@@ -77,6 +93,32 @@ def _rapp(x, saturation, smoothness):
         return x
     r = magnitude / saturation
     return x / (1.0 + r ** (2.0 * smoothness)) ** (0.5 / smoothness)
+
+
+@njit(cache=True, nogil=True)
+def _quench_update(amplitude, zone, heat, limit, growth, seed, latch, sustain, collapse_time, heating,
+                   cooling_time, max_wall_heat, dt):
+    """One sample of the normal-conducting zone (area fraction) and the wall heat (eq. 1):
+    the zone grows above the threshold ``theta`` (lower once a zone exists, down to
+    ``sustain``), collapses below it; a warm wall lowers the local quench field."""
+    local_limit = limit * (math.sqrt(1.0 - heat) if heat > 0.0 else 1.0)
+    e = amplitude / local_limit
+    theta = sustain + (1.0 - sustain) / (1.0 + zone / latch)
+    if e > theta:
+        zone = (zone + seed) * math.exp(growth * (e * e - theta * theta) * dt) - seed
+    elif zone > 0.0:
+        decay = max(growth * (e * e - theta * theta), -1.0 / collapse_time)
+        zone = zone * math.exp(decay * dt)
+    if zone > 1.0:
+        zone = 1.0
+    if zone > 0.0 or heat > 0.0:
+        ratio = amplitude / limit
+        heat += dt * (heating * zone * ratio * ratio - heat / cooling_time)
+    if heat > max_wall_heat:
+        heat = max_wall_heat
+    elif heat < 0.0:
+        heat = 0.0
+    return zone, heat
 
 
 @njit(cache=True, nogil=True)
@@ -103,18 +145,64 @@ def station_pulse(
     statistics: lowest Q0 (from sample ``stats_start`` on), mean half bandwidth and mean
     detuning (rad/s) over the RF pulse (samples ``stats_start`` to ``stats_stop``), and the
     peak normal-conducting area.
+
+    Each sample is a few passes over the cavities on state held as arrays of reals (field,
+    mechanical modes), so that the field step and the modes compile to vector instructions;
+    the arithmetic is that of :func:`_zoh_step` and :func:`_quench_update` (the quench only
+    where a zone, a warm wall or a field near the limit asks for it).
+    ``tests/cavity/test_station_kernel.py`` checks it against a plain transcription.
     """
     n_cav, n_samples = detune_offset.shape
     n_modes = mode_phi.shape[1]
     probe = np.empty((n_cav, n_samples), dtype=np.complex128)
     forward = np.empty((n_cav, n_samples), dtype=np.complex128)
     reflected = np.empty((n_cav, n_samples), dtype=np.complex128)
-    field = np.zeros(n_cav, dtype=np.complex128)
+    # state as arrays of reals, so that the per-cavity passes vectorise
+    fr = np.zeros(n_cav)
+    fi = np.zeros(n_cav)
+    amp2 = np.zeros(n_cav)
     area = np.zeros(n_cav)
-    q0_min = np.full(n_cav, np.inf)
+    inv_q0_max = np.zeros(n_cav)
     rate_sum = np.zeros(n_cav)
     detune_sum = np.zeros(n_cav)
     area_max = np.zeros(n_cav)
+    x0 = np.empty((n_modes, n_cav))
+    x1 = np.empty((n_modes, n_cav))
+    p00 = np.empty((n_modes, n_cav))
+    p01 = np.empty((n_modes, n_cav))
+    p10 = np.empty((n_modes, n_cav))
+    p11 = np.empty((n_modes, n_cav))
+    g0 = np.empty((n_modes, n_cav))
+    g1 = np.empty((n_modes, n_cav))
+    for m in range(n_modes):
+        for c in range(n_cav):
+            x0[m, c] = mode_state[c, m, 0]
+            x1[m, c] = mode_state[c, m, 1]
+            p00[m, c] = mode_phi[c, m, 0, 0]
+            p01[m, c] = mode_phi[c, m, 0, 1]
+            p10[m, c] = mode_phi[c, m, 1, 0]
+            p11[m, c] = mode_phi[c, m, 1, 1]
+            g0[m, c] = mode_gam[c, m, 0]
+            g1[m, c] = mode_gam[c, m, 1]
+    dr = np.zeros(n_cav)  # the drive each field sees (incident wave less the beam's share)
+    di = np.zeros(n_cav)
+    step_size = np.zeros(n_cav)  # |a Ts|^2 of this sample's step
+    step_rate = np.zeros(n_cav)
+    step_detune = np.zeros(n_cav)
+    old_re = np.zeros(n_cav)
+    old_im = np.zeros(n_cav)
+    base_rate = np.empty(n_cav)
+    inv_q0_rate = 0.5 * w0 * inv_normal_q
+    hot = np.zeros(n_cav, dtype=np.bool_)
+    alert2 = np.empty(n_cav)
+    for c in range(n_cav):
+        base_rate[c] = ext[c] + 0.5 * w0 * inv_q0_nominal[c]
+        alert2[c] = (sustain * quench_limit[c]) ** 2
+        hot[c] = wall_heat[c] > 0.0
+    has_beam = False
+    for k in range(n_samples):
+        if beam_drive[k] != 0.0:
+            has_beam = True
     vector_sum = np.zeros(n_samples, dtype=np.complex128)
     weight_norm = 0.0
     for c in range(n_cav):
@@ -124,15 +212,14 @@ def station_pulse(
     integral = complex(0.0, 0.0)
     n_stats = 0
     for k in range(n_samples):
-        # measurement and vector sum
         vs = complex(0.0, 0.0)
+        s = noise_scale[0]
         for c in range(n_cav):
-            measured = field[c] + probe_glitch[c, k] + noise_scale[0, c] * complex(
+            measured = complex(fr[c], fi[c]) + probe_glitch[c, k] + s[c] * complex(
                 table[noise[0, k, c, 0]], table[noise[0, k, c, 1]])
             probe[c, k] = measured
             vs += vs_weight[c] * measured
         vector_sum[k] = vs / weight_norm
-        # controller (PI on the delayed vector sum) and klystron
         drive = feedforward[k]
         if feedback_gate[k] > 0.0:
             measured_vs = vector_sum[k - delay] if k >= delay else complex(0.0, 0.0)
@@ -143,55 +230,90 @@ def station_pulse(
         in_stats = stats_start <= k < stats_stop
         if in_stats:
             n_stats += 1
+        s1 = noise_scale[1]
+        s2 = noise_scale[2]
+        b = beam_drive[k]
         for c in range(n_cav):
             incident = distribution[c] * klystron
-            forward[c, k] = forward_calibration[c] * incident + noise_scale[1, c] * complex(
+            forward[c, k] = forward_calibration[c] * incident + s1[c] * complex(
                 table[noise[1, k, c, 0]], table[noise[1, k, c, 1]])
-            reflected[c, k] = field[c] - incident + noise_scale[2, c] * complex(
+            reflected[c, k] = complex(fr[c], fi[c]) - incident + s2[c] * complex(
                 table[noise[2, k, c, 0]], table[noise[2, k, c, 1]])
-            # detuning: offset + Lorentz-force modes
+            if has_beam:
+                incident = incident - b / (2.0 * ext[c])
+            dr[c] = incident.real
+            di[c] = incident.imag
+        # field step: _zoh_step's Taylor series in real arithmetic
+        for c in range(n_cav):
             detune = detune_offset[c, k]
             for m in range(n_modes):
-                detune += mode_state[c, m, 0]
-            # intrinsic quality factor from the normal-conducting zone
-            inv_q0 = inv_q0_nominal[c] + area[c] * inv_normal_q
-            rate = ext[c] + 0.5 * w0 * inv_q0
-            q0 = 1.0 / inv_q0
+                detune += x0[m, c]
+            rate = base_rate[c] + area[c] * inv_q0_rate
             if in_stats:
                 rate_sum[c] += rate
                 detune_sum[c] += detune
-            if k >= stats_start and q0 < q0_min[c]:
-                q0_min[c] = q0
-            amplitude = abs(field[c])
-            # the beam as a current source: dV/dt gains -beam_drive, i.e. the drive 2 ext F
-            # seen by the field is that of incident - beam_drive / (2 ext)
-            field[c] = _zoh_step(field[c], incident - beam_drive[k] / (2.0 * ext[c]), rate, detune, ext[c], dt)
-            # quench zone and wall heat
-            local_limit = quench_limit[c] * (math.sqrt(1.0 - wall_heat[c]) if wall_heat[c] > 0.0 else 1.0)
-            e = amplitude / local_limit
-            theta = sustain + (1.0 - sustain) / (1.0 + area[c] / latch)
-            if e > theta:
-                area[c] = (area[c] + seed) * math.exp(growth * (e * e - theta * theta) * dt) - seed
-            elif area[c] > 0.0:  # a zone below threshold collapses (nothing to do without one)
-                decay = max(growth * (e * e - theta * theta), -1.0 / collapse_time)
-                area[c] = area[c] * math.exp(decay * dt)
-            if area[c] > 1.0:
-                area[c] = 1.0
-            if area[c] > area_max[c]:
-                area_max[c] = area[c]
-            if area[c] > 0.0 or wall_heat[c] > 0.0:
-                ratio = amplitude / quench_limit[c]
-                wall_heat[c] += dt * (heating * area[c] * ratio * ratio - wall_heat[c] / cooling_time)
-            if wall_heat[c] > max_wall_heat:
-                wall_heat[c] = max_wall_heat
-            elif wall_heat[c] < 0.0:
-                wall_heat[c] = 0.0
-            # mechanical modes driven by |V|^2
-            u = amplitude * amplitude
-            for m in range(n_modes):
-                x0 = mode_state[c, m, 0]
-                x1 = mode_state[c, m, 1]
-                mode_state[c, m, 0] = mode_phi[c, m, 0, 0] * x0 + mode_phi[c, m, 0, 1] * x1 + mode_gam[c, m, 0] * u
-                mode_state[c, m, 1] = mode_phi[c, m, 1, 0] * x0 + mode_phi[c, m, 1, 1] * x1 + mode_gam[c, m, 1] * u
+            vr = fr[c]
+            vi = fi[c]
+            amp2[c] = vr * vr + vi * vi
+            xr = -rate * dt
+            xi = detune * dt
+            # series(x) = sum x^n/(n+1)!, n = 0..5, by Horner in real arithmetic
+            sr = 1.0 / 720.0 * xr + 1.0 / 120.0
+            si = 1.0 / 720.0 * xi
+            tr = xr * sr - xi * si + 1.0 / 24.0
+            ti = xr * si + xi * sr
+            sr = xr * tr - xi * ti + 1.0 / 6.0
+            si = xr * ti + xi * tr
+            tr = xr * sr - xi * si + 0.5
+            ti = xr * si + xi * sr
+            sr = xr * tr - xi * ti + 1.0
+            si = xr * ti + xi * tr
+            pr = 1.0 + xr * sr - xi * si
+            pi = xr * si + xi * sr
+            gr = 2.0 * ext[c] * dt * sr
+            gi = 2.0 * ext[c] * dt * si
+            fr[c] = pr * vr - pi * vi + gr * dr[c] - gi * di[c]
+            fi[c] = pr * vi + pi * vr + gr * di[c] + gi * dr[c]
+            step_size[c] = xr * xr + xi * xi
+            step_rate[c] = rate
+            step_detune[c] = detune
+            old_re[c] = vr
+            old_im[c] = vi
+        for c in range(n_cav):  # beyond the series' range (slow sampling, large detuning)
+            if step_size[c] >= 2.5e-5:
+                v = _zoh_step(complex(old_re[c], old_im[c]), complex(dr[c], di[c]), step_rate[c],
+                              step_detune[c], ext[c], dt)
+                fr[c] = v.real
+                fi[c] = v.imag
+        if k >= stats_start:
+            for c in range(n_cav):
+                inv_q0 = inv_q0_nominal[c] + area[c] * inv_normal_q
+                if inv_q0 > inv_q0_max[c]:
+                    inv_q0_max[c] = inv_q0
+        for c in range(n_cav):
+            if area[c] > 0.0 or hot[c] or amp2[c] > alert2[c]:
+                zone, heat = _quench_update(math.sqrt(amp2[c]), area[c], wall_heat[c], quench_limit[c], growth,
+                                            seed, latch, sustain, collapse_time, heating, cooling_time,
+                                            max_wall_heat, dt)
+                area[c] = zone
+                wall_heat[c] = heat
+                hot[c] = heat > 0.0
+                if zone > area_max[c]:
+                    area_max[c] = zone
+        for m in range(n_modes):
+            for c in range(n_cav):
+                u = amp2[c]
+                a = x0[m, c]
+                bb = x1[m, c]
+                x0[m, c] = p00[m, c] * a + p01[m, c] * bb + g0[m, c] * u
+                x1[m, c] = p10[m, c] * a + p11[m, c] * bb + g1[m, c] * u
+    for m in range(n_modes):
+        for c in range(n_cav):
+            mode_state[c, m, 0] = x0[m, c]
+            mode_state[c, m, 1] = x1[m, c]
+    q0_min = np.full(n_cav, np.inf)
+    for c in range(n_cav):
+        if inv_q0_max[c] > 0.0:
+            q0_min[c] = 1.0 / inv_q0_max[c]
     n_stats = max(n_stats, 1)
     return probe, forward, reflected, q0_min, rate_sum / n_stats, detune_sum / n_stats, area_max

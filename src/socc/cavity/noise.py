@@ -9,13 +9,17 @@ for ADC noise (which is itself quantised) and much cheaper.
 
 from __future__ import annotations
 
+from statistics import NormalDist
+
 import numpy as np
-from scipy.special import ndtri
 
 __all__ = ["gaussian_noise", "noise_indices", "TABLE"]
 
 _LEVELS = 1 << 16
-_TABLE = ndtri((np.arange(_LEVELS) + 0.5) / _LEVELS)
+# the lower half from the standard library's quantile (Wichura's AS 241, to 1e-16; 12 ms, where
+# scipy.special's import alone costs a command 0.1-0.2 s), the upper half by symmetry
+_LOWER = np.array([NormalDist().inv_cdf((i + 0.5) / _LEVELS) for i in range(_LEVELS // 2)])
+_TABLE = np.concatenate([_LOWER, -_LOWER[::-1]])
 _TABLE /= _TABLE.std()  # unit variance exactly
 
 
