@@ -57,68 +57,21 @@ def mode_response(field_squared, phi, gam, initial):
     n_cav, n_samples = field_squared.shape
     n_modes = phi.shape[1]
     out = np.zeros((n_cav, n_samples))
-    x0 = np.empty(n_cav)
-    x1 = np.empty(n_cav)
-    p00 = np.empty(n_cav)
-    p01 = np.empty(n_cav)
-    p10 = np.empty(n_cav)
-    p11 = np.empty(n_cav)
-    g0 = np.empty(n_cav)
-    g1 = np.empty(n_cav)
+    x0 = np.zeros(n_cav)
+    x1 = np.zeros(n_cav)
     for m in range(n_modes):
         for c in range(n_cav):
             x0[c] = initial[c, m, 0]
             x1[c] = initial[c, m, 1]
-            p00[c] = phi[c, m, 0, 0]
-            p01[c] = phi[c, m, 0, 1]
-            p10[c] = phi[c, m, 1, 0]
-            p11[c] = phi[c, m, 1, 1]
-            g0[c] = gam[c, m, 0]
-            g1[c] = gam[c, m, 1]
         for k in range(n_samples):
             for c in range(n_cav):
                 a = x0[c]
                 b = x1[c]
                 u = field_squared[c, k]
                 out[c, k] += a
-                x0[c] = p00[c] * a + p01[c] * b + g0[c] * u
-                x1[c] = p10[c] * a + p11[c] * b + g1[c] * u
+                x0[c] = phi[c, m, 0, 0] * a + phi[c, m, 0, 1] * b + gam[c, m, 0] * u
+                x1[c] = phi[c, m, 1, 0] * a + phi[c, m, 1, 1] * b + gam[c, m, 1] * u
     return out
-
-
-@njit(cache=True, nogil=True)
-def _rapp(x, saturation, smoothness):
-    magnitude = abs(x)
-    if magnitude == 0.0 or saturation <= 0.0:
-        return x
-    r = magnitude / saturation
-    return x / (1.0 + r ** (2.0 * smoothness)) ** (0.5 / smoothness)
-
-
-@njit(cache=True, nogil=True)
-def _quench_update(amplitude, zone, heat, limit, growth, seed, latch, sustain, collapse_time, heating,
-                   cooling_time, max_wall_heat, dt):
-    """One sample of the normal-conducting zone (area fraction) and the wall heat (eq. 1):
-    the zone grows above the threshold ``theta`` (lower once a zone exists, down to
-    ``sustain``), collapses below it; a warm wall lowers the local quench field."""
-    local_limit = limit * (math.sqrt(1.0 - heat) if heat > 0.0 else 1.0)
-    e = amplitude / local_limit
-    theta = sustain + (1.0 - sustain) / (1.0 + zone / latch)
-    if e > theta:
-        zone = (zone + seed) * math.exp(growth * (e * e - theta * theta) * dt) - seed
-    elif zone > 0.0:
-        decay = max(growth * (e * e - theta * theta), -1.0 / collapse_time)
-        zone = zone * math.exp(decay * dt)
-    if zone > 1.0:
-        zone = 1.0
-    if zone > 0.0 or heat > 0.0:
-        ratio = amplitude / limit
-        heat += dt * (heating * zone * ratio * ratio - heat / cooling_time)
-    if heat > max_wall_heat:
-        heat = max_wall_heat
-    elif heat < 0.0:
-        heat = 0.0
-    return zone, heat
 
 
 @njit(cache=True, nogil=True)
@@ -148,8 +101,9 @@ def station_pulse(
 
     Each sample is a few passes over the cavities on state held as arrays of reals (field,
     mechanical modes), so that the field step and the modes compile to vector instructions;
-    the arithmetic is that of :func:`_zoh_step` and :func:`_quench_update` (the quench only
-    where a zone, a warm wall or a field near the limit asks for it).
+    the field step is :func:`_zoh_step`'s in real arithmetic, the quench (eq. 1) is computed
+    only where a zone, a warm wall or a field near the limit asks for it. Helpers are written
+    inline: each compiled helper costs a new user's first run 0.2-0.5 s.
     ``tests/cavity/test_station_kernel.py`` checks it against a plain transcription.
     """
     n_cav, n_samples = detune_offset.shape
@@ -166,24 +120,12 @@ def station_pulse(
     rate_sum = np.zeros(n_cav)
     detune_sum = np.zeros(n_cav)
     area_max = np.zeros(n_cav)
-    x0 = np.empty((n_modes, n_cav))
-    x1 = np.empty((n_modes, n_cav))
-    p00 = np.empty((n_modes, n_cav))
-    p01 = np.empty((n_modes, n_cav))
-    p10 = np.empty((n_modes, n_cav))
-    p11 = np.empty((n_modes, n_cav))
-    g0 = np.empty((n_modes, n_cav))
-    g1 = np.empty((n_modes, n_cav))
+    x0 = np.zeros((n_modes, n_cav))
+    x1 = np.zeros((n_modes, n_cav))
     for m in range(n_modes):
         for c in range(n_cav):
             x0[m, c] = mode_state[c, m, 0]
             x1[m, c] = mode_state[c, m, 1]
-            p00[m, c] = mode_phi[c, m, 0, 0]
-            p01[m, c] = mode_phi[c, m, 0, 1]
-            p10[m, c] = mode_phi[c, m, 1, 0]
-            p11[m, c] = mode_phi[c, m, 1, 1]
-            g0[m, c] = mode_gam[c, m, 0]
-            g1[m, c] = mode_gam[c, m, 1]
     dr = np.zeros(n_cav)  # the drive each field sees (incident wave less the beam's share)
     di = np.zeros(n_cav)
     step_size = np.zeros(n_cav)  # |a Ts|^2 of this sample's step
@@ -191,14 +133,14 @@ def station_pulse(
     step_detune = np.zeros(n_cav)
     old_re = np.zeros(n_cav)
     old_im = np.zeros(n_cav)
-    base_rate = np.empty(n_cav)
+    base_rate = np.zeros(n_cav)
     inv_q0_rate = 0.5 * w0 * inv_normal_q
-    hot = np.zeros(n_cav, dtype=np.bool_)
-    alert2 = np.empty(n_cav)
+    hot = np.zeros(n_cav)  # 1.0 where the wall is warm
+    alert2 = np.zeros(n_cav)
     for c in range(n_cav):
         base_rate[c] = ext[c] + 0.5 * w0 * inv_q0_nominal[c]
         alert2[c] = (sustain * quench_limit[c]) ** 2
-        hot[c] = wall_heat[c] > 0.0
+        hot[c] = 1.0 if wall_heat[c] > 0.0 else 0.0
     has_beam = False
     for k in range(n_samples):
         if beam_drive[k] != 0.0:
@@ -212,6 +154,7 @@ def station_pulse(
     integral = complex(0.0, 0.0)
     n_stats = 0
     for k in range(n_samples):
+        # measurement and vector sum
         vs = complex(0.0, 0.0)
         s = noise_scale[0]
         for c in range(n_cav):
@@ -220,13 +163,17 @@ def station_pulse(
             probe[c, k] = measured
             vs += vs_weight[c] * measured
         vector_sum[k] = vs / weight_norm
+        # controller (PI on the delayed vector sum) and klystron
         drive = feedforward[k]
         if feedback_gate[k] > 0.0:
             measured_vs = vector_sum[k - delay] if k >= delay else complex(0.0, 0.0)
             error = setpoint[k] - measured_vs
             integral += ki * dt * error
             drive += kp * error + integral
-        klystron = _rapp(drive * rf_gate[k], saturation, smoothness)
+        klystron = drive * rf_gate[k]  # Rapp's saturation model
+        magnitude = abs(klystron)
+        if magnitude > 0.0 and saturation > 0.0:
+            klystron = klystron / (1.0 + (magnitude / saturation) ** (2.0 * smoothness)) ** (0.5 / smoothness)
         in_stats = stats_start <= k < stats_stop
         if in_stats:
             n_stats += 1
@@ -243,21 +190,25 @@ def station_pulse(
                 incident = incident - b / (2.0 * ext[c])
             dr[c] = incident.real
             di[c] = incident.imag
-        # field step: _zoh_step's Taylor series in real arithmetic
+        # detuning: offset + Lorentz-force modes
         for c in range(n_cav):
-            detune = detune_offset[c, k]
-            for m in range(n_modes):
-                detune += x0[m, c]
+            step_detune[c] = detune_offset[c, k]
+        for m in range(n_modes):
+            for c in range(n_cav):
+                step_detune[c] += x0[m, c]
+        stats_weight = 1.0 if in_stats else 0.0
+        # field step: _zoh_step's Taylor series in real arithmetic (no branch: it vectorises)
+        for c in range(n_cav):
+            detune = step_detune[c]
             rate = base_rate[c] + area[c] * inv_q0_rate
-            if in_stats:
-                rate_sum[c] += rate
-                detune_sum[c] += detune
+            rate_sum[c] += stats_weight * rate
+            detune_sum[c] += stats_weight * detune
             vr = fr[c]
             vi = fi[c]
             amp2[c] = vr * vr + vi * vi
             xr = -rate * dt
             xi = detune * dt
-            # series(x) = sum x^n/(n+1)!, n = 0..5, by Horner in real arithmetic
+            # series(x) = sum x^n/(n+1)!, n = 0..5, by Horner
             sr = 1.0 / 720.0 * xr + 1.0 / 120.0
             si = 1.0 / 720.0 * xi
             tr = xr * sr - xi * si + 1.0 / 24.0
@@ -276,28 +227,40 @@ def station_pulse(
             fi[c] = pr * vi + pi * vr + gr * di[c] + gi * dr[c]
             step_size[c] = xr * xr + xi * xi
             step_rate[c] = rate
-            step_detune[c] = detune
             old_re[c] = vr
             old_im[c] = vi
-        for c in range(n_cav):  # beyond the series' range (slow sampling, large detuning)
-            if step_size[c] >= 2.5e-5:
-                v = _zoh_step(complex(old_re[c], old_im[c]), complex(dr[c], di[c]), step_rate[c],
-                              step_detune[c], ext[c], dt)
+        for c in range(n_cav):
+            if step_size[c] >= 2.5e-5:  # beyond the series' range (slow sampling, large detuning)
+                a = complex(-step_rate[c], step_detune[c])
+                p = cmath.exp(a * dt)
+                v = p * complex(old_re[c], old_im[c]) + (p - 1.0) / a * 2.0 * ext[c] * complex(dr[c], di[c])
                 fr[c] = v.real
                 fi[c] = v.imag
-        if k >= stats_start:
-            for c in range(n_cav):
-                inv_q0 = inv_q0_nominal[c] + area[c] * inv_normal_q
+            zone = area[c]
+            if k >= stats_start:
+                inv_q0 = inv_q0_nominal[c] + zone * inv_normal_q
                 if inv_q0 > inv_q0_max[c]:
                     inv_q0_max[c] = inv_q0
-        for c in range(n_cav):
-            if area[c] > 0.0 or hot[c] or amp2[c] > alert2[c]:
-                zone, heat = _quench_update(math.sqrt(amp2[c]), area[c], wall_heat[c], quench_limit[c], growth,
-                                            seed, latch, sustain, collapse_time, heating, cooling_time,
-                                            max_wall_heat, dt)
+            if zone > 0.0 or hot[c] > 0.0 or amp2[c] > alert2[c]:
+                # the normal-conducting zone and the wall heat (eq. 1)
+                heat = wall_heat[c]
+                amplitude = math.sqrt(amp2[c])
+                local_limit = quench_limit[c] * (math.sqrt(1.0 - heat) if heat > 0.0 else 1.0)
+                e = amplitude / local_limit
+                theta = sustain + (1.0 - sustain) / (1.0 + zone / latch)
+                if e > theta:
+                    zone = (zone + seed) * math.exp(growth * (e * e - theta * theta) * dt) - seed
+                elif zone > 0.0:  # a zone below threshold collapses
+                    zone = zone * math.exp(max(growth * (e * e - theta * theta), -1.0 / collapse_time) * dt)
+                if zone > 1.0:
+                    zone = 1.0
+                if zone > 0.0 or heat > 0.0:
+                    ratio = amplitude / quench_limit[c]
+                    heat += dt * (heating * zone * ratio * ratio - heat / cooling_time)
+                heat = min(max(heat, 0.0), max_wall_heat)
                 area[c] = zone
                 wall_heat[c] = heat
-                hot[c] = heat > 0.0
+                hot[c] = 1.0 if heat > 0.0 else 0.0
                 if zone > area_max[c]:
                     area_max[c] = zone
         for m in range(n_modes):
@@ -305,8 +268,8 @@ def station_pulse(
                 u = amp2[c]
                 a = x0[m, c]
                 bb = x1[m, c]
-                x0[m, c] = p00[m, c] * a + p01[m, c] * bb + g0[m, c] * u
-                x1[m, c] = p10[m, c] * a + p11[m, c] * bb + g1[m, c] * u
+                x0[m, c] = mode_phi[c, m, 0, 0] * a + mode_phi[c, m, 0, 1] * bb + mode_gam[c, m, 0] * u
+                x1[m, c] = mode_phi[c, m, 1, 0] * a + mode_phi[c, m, 1, 1] * bb + mode_gam[c, m, 1] * u
     for m in range(n_modes):
         for c in range(n_cav):
             mode_state[c, m, 0] = x0[m, c]
