@@ -7,6 +7,8 @@ that library would simulate a pulse.
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 
 from _report import single_thread, write_section
@@ -15,6 +17,7 @@ single_thread()
 
 import numpy as np  # noqa: E402
 
+from socc import keep_freed_memory  # noqa: E402
 from socc.cavity import PulseTiming, Station, StationConfig  # noqa: E402
 
 
@@ -46,7 +49,18 @@ def llrflibs_rate():
     return time.perf_counter() - start
 
 
+def _glibc_defaults_rate():
+    """32 cavities at 1 MHz in a fresh process that leaves glibc's malloc thresholds alone."""
+    done = subprocess.run([sys.executable, __file__, "--glibc-defaults"], capture_output=True, text=True, check=True)
+    return float(done.stdout.split()[-1])
+
+
 def main():
+    if "--glibc-defaults" in sys.argv:
+        print(station_rate(32))
+        return
+    untuned = _glibc_defaults_rate()
+    keep_freed_memory()  # as the socc command does
     rows = []
     for n, rate in ((1, 1e6), (8, 1e6), (32, 1e6), (32, 9.03e6)):
         per_pulse = station_rate(n, n_pulses=100 if rate == 1e6 else 10, sample_rate_hz=rate)
@@ -57,7 +71,8 @@ def main():
         "",
         "Target: a 32-cavity station at >= 10x real time on one core (100 pulses in <= 1 s).",
         "Each pulse: vector-sum PI loop, klystron saturation, LFD (3 modes), quench physics,",
-        "noise on three channels, 1820 samples at 1 MHz.",
+        "noise on three channels, 1820 samples at 1 MHz. Through `Station.step`, in one process that",
+        "keeps freed memory as the `socc` command does (`socc.keep_freed_memory`, docs/architecture.md).",
         "",
         "| cavities | sample rate | time per pulse | 100 pulses | x real time (10 Hz) |",
         "| ---: | ---: | ---: | ---: | ---: |",
@@ -65,6 +80,9 @@ def main():
     for n, rate, per_pulse in rows:
         lines.append(f"| {n} | {rate / 1e6:g} MHz | {per_pulse * 1e3:.2f} ms | {per_pulse * 100:.2f} s | "
                      f"{0.1 / per_pulse:.0f}x |")
+    lines += ["", f"The same 32 cavities at 1 MHz with glibc's malloc left alone (a fresh process): "
+                  f"{untuned * 1e3:.2f} ms per pulse, {0.1 / untuned:.0f}x real time (each pulse's arrays "
+                  f"are faulted in anew)."]
     if peer is not None:
         lines += ["", f"Peer: llrflibs `sim_scav_step` in a Python loop, one cavity, no feedback: "
                       f"{peer * 1e3:.1f} ms per pulse ({0.1 / peer:.0f}x real time for one cavity, "

@@ -9,7 +9,8 @@ each one page-faulted on its first write: about half of the simulator's time per
 is reused by the next; the process keeps its high-water mark (at most ``trim`` bytes above
 what it uses) instead of shrinking between pulses.
 
-The ``socc`` command calls it; a program using socc's Python API can call it too, or set
+The ``socc`` command calls it; a program using socc's Python API can call
+``socc.keep_freed_memory()`` too, or set
 glibc's own ``MALLOC_MMAP_THRESHOLD_``/``MALLOC_TRIM_THRESHOLD_``, which are then left alone.
 Elsewhere (macOS, Windows, musl) it does nothing.
 """
