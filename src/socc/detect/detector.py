@@ -19,6 +19,7 @@ import numpy as np
 from .._params import Params
 from ..errors import NotFittedError, UnrecordedBeamWarning
 from ..pulses import PulseBatch
+from ..sysid import identify
 from .artificial import artificial_quench
 from .evaluators import explained, make_evaluator, quench_evidence
 from .faults import fault_features, name_faults
@@ -343,6 +344,30 @@ class Detector(Params):
                 parts.append(self._stream(part, features, p))
         self._warn_unrecorded(before)
         return _join(parts)
+
+    def traces(self, batch: PulseBatch, *, window=None):
+        """Intra-pulse half bandwidth ``w12(t)`` and detuning ``dw(t)`` (rad/s) of every
+        (pulse, cavity), shaped ``(n_pulses, n_cavities, n_samples)``, NaN where the field is
+        below 5 % of its peak: the inverse cavity equation read at the reference's drive gain.
+
+        The gain is the reference's median of each cavity's fitted drive gain as it stands now
+        (it follows slow drifts with the other medians, :meth:`update`), so a trace's level does
+        not depend on the pulse being nominal: a pulse whose half bandwidth changes within it (a
+        quench starting mid-pulse) reads the nominal value before the change and the new one
+        after. A pulse's own fitted gain (``identify(batch, "inverse")``) absorbs part of such a
+        change and moves the whole trace. The detector's decisions keep the pulse's own gain
+        (its features, :mod:`socc.detect.features`): a Qext drift or a forward-calibration change
+        moves a trace at a fixed gain on every pulse (docs/methods.md, "The integral estimator").
+        """
+        self._check(batch)
+        gain = np.asarray(self.reference_.median.get("drive_gain"), complex)
+        if gain.shape != (batch.n_cavities,) or not np.all(np.isfinite(gain)):
+            missing = [batch.cavities[c] for c in np.flatnonzero(~np.isfinite(np.broadcast_to(gain, (batch.n_cavities,))))]
+            raise ValueError(f"the reference has no drive gain for cavities {missing} (method {self.method!r} "
+                             "fits none, or they had no usable reference pulse)")
+        result = identify(batch, "inverse", calibration=self.calibration, window=window, drive_gain=gain[None, :],
+                          keep_traces=True, fits=False, cavity=self.cavity)
+        return result.extra["half_bandwidth_trace"], result.extra["detuning_trace"]
 
     def _stream(self, batch, features, p):
         one = _take(features, p)

@@ -1,0 +1,63 @@
+"""Detector.traces: the intra-pulse half bandwidth read at the reference's drive gain keeps its
+level whether or not the pulse is nominal; a pulse's own fitted gain moves the whole trace."""
+
+import numpy as np
+import pytest
+
+from socc import PulseBatch
+from socc.cavity import simulate_cavity
+from socc.detect import Detector
+from socc.sysid import identify
+
+TS = 1e-6
+EXT = 2 * np.pi * 141.0          # external half bandwidth, rad/s
+W12 = 2 * np.pi * 141.5          # nominal half bandwidth (Q0 ~ 1e10)
+ONSET, STOP = 1000, 1420         # a quench zone from 1000 us to the end of the RF
+RISE = 2 * np.pi * 20.0
+
+
+def _forward(n_pulses, n_cavities=2):
+    drive = np.r_[np.zeros(20), np.full(750, 24.0), np.full(650, 12.0), np.zeros(400)] + 0j
+    return np.broadcast_to(drive, (n_pulses, n_cavities, drive.size)).copy()
+
+
+def _batch(w12, rng, n_pulses):
+    forward = _forward(n_pulses)
+    probe = simulate_cavity(forward, w12, 2 * np.pi * 20.0, EXT, TS)
+    noise = 2e-3 * (rng.standard_normal(probe.shape) + 1j * rng.standard_normal(probe.shape))
+    return PulseBatch(forward, probe + noise, sample_rate_hz=1 / TS, pulse_id=np.arange(n_pulses))
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rng = np.random.default_rng(5)
+    detector = Detector(reference_pulses=30, calibration=False).fit(_batch(W12, rng, 30))
+    w12 = np.full((2, 2, 1820), W12)
+    w12[..., ONSET:STOP] += RISE
+    return detector, _batch(w12, rng, 2)
+
+
+def test_reference_gain_trace_reads_nominal_before_the_onset_and_the_rise_after(fitted):
+    detector, quenching = fitted
+    trace, detuning = detector.traces(quenching)
+    assert trace.shape == quenching.probe.shape
+    before = np.nanmean(trace[..., 300:ONSET - 40], axis=-1)
+    after = np.nanmean(trace[..., ONSET + 40:STOP - 20], axis=-1)
+    np.testing.assert_allclose(before, W12, atol=2 * np.pi * 0.2)
+    np.testing.assert_allclose(after, W12 + RISE, atol=2 * np.pi * 0.3)
+    np.testing.assert_allclose(np.nanmean(detuning[..., 300:STOP - 20], axis=-1), 2 * np.pi * 20.0,
+                               atol=2 * np.pi * 0.5)
+    assert np.all(np.isnan(trace[..., :15]))   # before the RF: no field, no trace
+
+
+def test_a_pulse_own_gain_moves_the_trace_before_the_onset(fitted):
+    detector, quenching = fitted
+    own = identify(quenching, "inverse", calibration=False, keep_traces=True, fits=False)
+    before = np.nanmean(own.extra["half_bandwidth_trace"][..., 300:ONSET - 40], axis=-1)
+    assert np.all(np.abs(before - W12) > 2 * np.pi * 1.0)   # the fit's gain absorbed part of the rise
+
+
+def test_traces_are_refused_for_pulses_of_another_station(fitted):
+    detector, quenching = fitted
+    with pytest.raises(ValueError, match="cavities"):
+        detector.traces(quenching.replace(cavities=("A", "B")))
