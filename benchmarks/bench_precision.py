@@ -92,8 +92,11 @@ def main():
         _rate(lambda: physics_fit(p, f, ts), n))
     sub = batch.select(slice(50, None))
     inv = identify(sub, "inverse", fits=False)
-    row("socc `inverse` (trace means)", inv.half_bandwidth, inv.detuning,
+    row("socc `inverse` (trace means, own drive gain)", inv.half_bandwidth, inv.detuning,
         _rate(lambda: identify(sub, "inverse", fits=False), n, repeat=3))
+    at_reference = identify(sub, "inverse", fits=False, drive_gain=gain[None])
+    row("socc `inverse` at the reference's drive gain (the level of `Detector.traces`)", at_reference.half_bandwidth,
+        at_reference.detuning, _rate(lambda: identify(sub, "inverse", fits=False, drive_gain=gain[None]), n, repeat=3))
     out = integral_fit(p, f, ts, gain[None])
     row("socc `integral_fit` (energy balance in integral form, reference drive gain)", out["half_bandwidth"],
         out["detuning"], _rate(lambda: integral_fit(p, f, ts, gain[None]), n))

@@ -1,0 +1,69 @@
+"""Which drive gain should the detector's trace features use? The pulse's own or the reference's.
+
+Run: python benchmarks/bench_trace_gain.py      (about 20 s)
+
+A quench-ramp station (8 cavities x 800 pulses, seed 7002; the detector's 50-pulse reference).
+For each feature: its robust spread over the reference pulses, the largest |z| on the nominal
+pulses after it (z = (value - reference median) / spread, the reference held fixed, before the
+detector's spread floors and smallest rises), and on the
+incipient pulses (label 1: Q0 below 1e9) the median z and the share above 8 sigma (the
+detector's threshold). The features at the reference's gain are the |V|^2-weighted means of the
+inverse trace read at the median of the reference pulses' fitted drive gains (what
+`Detector.traces` shows), over the RF pulse and over its last quarter.
+"""
+
+from __future__ import annotations
+
+from _report import single_thread, write_section
+
+single_thread()
+
+import numpy as np  # noqa: E402
+
+from socc import Truth, concatenate  # noqa: E402
+from socc.cavity import Station  # noqa: E402
+from socc.cavity.scenarios import QuenchRamp, make_scenario, simulate  # noqa: E402
+from socc.detect.features import pulse_features  # noqa: E402
+from socc.sysid import identify  # noqa: E402
+
+REFERENCE = 50
+
+
+def main():
+    rng = np.random.default_rng(7002)
+    config, _ = make_scenario("quench-ramp", 8, rng)
+    parts = list(simulate(QuenchRamp(config, rng), Station(config, rng), 800, chunk=64))
+    batch, truth = concatenate([p[0] for p in parts]), Truth.concatenate([p[1] for p in parts])
+    own = pulse_features(batch, "physics")
+    reference_gain = own.drive_gain[:REFERENCE]
+    gain = np.nanmedian(reference_gain.real, 0) + 1j * np.nanmedian(reference_gain.imag, 0)
+    at_reference = identify(batch, "inverse", fits=False, drive_gain=gain[None])
+    features = {
+        "half bandwidth, own gain (physics)": own.half_bandwidth,
+        "half bandwidth of the last quarter, own gain (physics)": own.half_bandwidth_late,
+        "intrinsic half bandwidth w12 - \\|g\\|/2, own gain (physics)": own.intrinsic_half_bandwidth,
+        "half bandwidth at the reference's gain": at_reference.half_bandwidth,
+        "half bandwidth of the last quarter at the reference's gain": at_reference.extra["half_bandwidth_late"],
+    }
+    label = truth.label[REFERENCE:]
+    lines = ["## Trace features: the pulse's drive gain or the reference's (`benchmarks/bench_trace_gain.py`)", "",
+             f"Quench-ramp station, 8 cavities x {batch.n_pulses - REFERENCE} pulses after a {REFERENCE}-pulse "
+             f"reference ({int((label == 0).sum()):,} nominal cavity-pulses, {int((label == 1).sum())} incipient).", "",
+             "| feature | spread | largest nominal \\|z\\| | incipient: median z | incipient above 8 sigma |",
+             "| --- | ---: | ---: | ---: | ---: |"]
+    for name, values in features.items():
+        median = np.nanmedian(values[:REFERENCE], 0)
+        spread = 1.4826 * np.nanmedian(np.abs(values[:REFERENCE] - median), 0)
+        z = ((values - median) / spread)[REFERENCE:]
+        nominal, incipient = z[label == 0], z[label == 1]
+        lines.append(f"| {name} | {np.median(spread) / (2 * np.pi):.3f} Hz | {np.nanmax(np.abs(nominal)):.1f} | "
+                     f"{np.nanmedian(incipient):.1f} | {np.mean(incipient > 8):.0%} |")
+    lines += ["", "The reference's gain lowers the noise of the whole-pulse mean but not its separation of incipient "
+                  "pulses; the intrinsic half bandwidth (own gain) separates them best. The detector keeps the pulse's own "
+                  "gain: at a fixed gain a Qext drift or a forward-calibration change moves the fill and the decay of "
+                  "every pulse (docs/methods.md)."]
+    write_section("bench_trace_gain", "\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
