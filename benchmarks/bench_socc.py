@@ -15,6 +15,7 @@ single_thread()
 
 import numpy as np  # noqa: E402
 
+from socc import keep_freed_memory  # noqa: E402
 from socc.cavity import StationConfig  # noqa: E402
 from socc.control import ClosedLoop  # noqa: E402
 
@@ -67,6 +68,7 @@ def find_limits(seed=8201, cavities=32):
 
 
 def main():
+    keep_freed_memory()  # as `socc run` does (socc/_memory.py)
     lines = ["## SOCC (`benchmarks/bench_socc.py`)", "",
              "**One cavity, limit 25 MV/m, limiter value off by -5 % .. +5 %** (1,500 controlled pulses each):", "",
              "| limiter error | seed | hard quenches | mean field, last 500 pulses | 95 % of the limit reached at pulse | detections |",

@@ -214,8 +214,15 @@ def cmd_demo(args) -> int:
         index = int(np.searchsorted(run.file["pulse_id"][()], pulse_id[first]))
         batch = run.batch(index, index + 1)
         limits = run.truth().quench_limit
+    detector = per_cavity.get("detector")
+    trace = reference = None
+    if detector is not None:  # the half bandwidth within the pulse, at the reference's drive gain
+        trace = detector.traces(batch)[0][0, int(cavity)]
+        level = detector.reference_.median.get("half_bandwidth")
+        reference = None if level is None else float(level[int(cavity)])
     pulse_figure(batch, 0, int(cavity), timing, path=out / "pulse.png",
-                 title=f"cavity {names[int(cavity)]}, pulse {batch.pulse_id[0]}: first quench detection")
+                 title=f"cavity {names[int(cavity)]}, pulse {batch.pulse_id[0]}: first quench detection",
+                 half_bandwidth=trace, reference_half_bandwidth=reference)
     trend_figure(pulse_id, rows["field_mv_m"][:, cavity], rows["setpoint_mv_m"][:, cavity], names[int(cavity)],
                  label=rows["label"][:, cavity], q0_min=rows["q0_min"][:, cavity], limit=limits[int(cavity)],
                  path=out / "trend.png")

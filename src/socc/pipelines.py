@@ -179,8 +179,9 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
     walk is a per-cavity policy: not run).
 
     ``stats``, a dict, receives ``station_voltage`` (MV over the last pulses of the summary, per
-    policy run: the sum of the mean flattop fields times the active length) and
-    ``voltage_per_pulse`` (MV, per policy run and controlled pulse).
+    policy run: the sum of the mean flattop fields times the active length),
+    ``voltage_per_pulse`` (MV, per policy run and controlled pulse) and ``detector`` (SOCC's
+    fitted :class:`socc.detect.Detector` at the end of the run).
     """
     from .cavity import StationConfig
     from .control import ClosedLoop
@@ -296,6 +297,7 @@ def run_station(n_cavities, n_pulses, *, seed=0, mode="operate", output=None, re
                                     for name, r in runs.items()}
         stats["voltage_per_pulse"] = {name: np.array(r.field).sum(axis=1) * config.cavity.active_length
                                       for name, r in runs.items()}
+        stats["detector"] = loop.detector  # as the run left it (its reference followed the station)
     if report is not None:
         from pathlib import Path
 

@@ -61,3 +61,24 @@ def test_traces_are_refused_for_pulses_of_another_station(fitted):
     detector, quenching = fitted
     with pytest.raises(ValueError, match="cavities"):
         detector.traces(quenching.replace(cavities=("A", "B")))
+
+
+def test_pulse_figure_shows_the_trace_in_hz_against_the_reference(fitted, tmp_path):
+    from socc.report import pulse_figure
+
+    detector, quenching = fitted
+    trace = detector.traces(quenching)[0][0, 1]
+    fig = pulse_figure(quenching, 0, 1, half_bandwidth=trace, reference_half_bandwidth=W12,
+                       path=tmp_path / "pulse.png")
+    axes = fig.axes
+    assert len(axes) == 3 and axes[2].get_ylabel() == "half bandwidth (Hz)"
+    raw, smooth, reference = axes[2].lines
+    np.testing.assert_allclose(raw.get_ydata(), trace / (2 * np.pi), equal_nan=True)
+    # the 64 us running mean: nominal before the onset, the rise after it
+    t = raw.get_xdata()
+    before, after = (t > 300) & (t < ONSET - 64), (t > ONSET + 64) & (t < STOP - 64)
+    assert np.nanmax(np.abs(smooth.get_ydata()[before] - W12 / (2 * np.pi))) < 1.0
+    assert np.nanmin(smooth.get_ydata()[after]) > (W12 + RISE) / (2 * np.pi) - 1.0
+    assert reference.get_ydata()[0] == pytest.approx(W12 / (2 * np.pi))
+    assert (tmp_path / "pulse.png").stat().st_size > 10_000
+    assert len(pulse_figure(quenching, 0, 1).axes) == 2   # without a trace: amplitude and phase

@@ -32,10 +32,14 @@ def _phases(ax, timing_us):
                 color="#555555")
 
 
-def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None):
+def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None, half_bandwidth=None,
+                 reference_half_bandwidth=None):
     """Probe, forward and reflected amplitude and phase over one pulse.
 
-    ``timing`` is a PulseTiming (fill, flattop and decay are shaded) or None.
+    ``timing`` is a PulseTiming (fill, flattop and decay are shaded) or None. ``half_bandwidth``
+    (rad/s, one value per sample, NaN where unknown), e.g. from :meth:`socc.detect.Detector.traces`,
+    adds a panel of the intra-pulse half bandwidth in Hz, with ``reference_half_bandwidth`` (rad/s)
+    as a dashed line: a quench shows as the trace leaving it within the pulse.
     """
     plt = _pyplot()
     t_us = batch.time * 1e6
@@ -43,7 +47,9 @@ def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None):
     if timing is not None:
         us = 1e6 / timing.sample_rate_hz
         spans = (timing.rf_start * us, timing.fill_end * us, timing.flattop_end * us, t_us[-1])
-    fig, (ax_a, ax_p) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    rows = 2 if half_bandwidth is None else 3
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 3 * rows), sharex=True, constrained_layout=True)
+    ax_a, ax_p = axes[0], axes[1]
     signals = [("probe", batch.probe, "#1f77b4"), ("forward", batch.forward, "#2ca02c")]
     if batch.reflected is not None:
         signals.append(("reflected", batch.reflected, "#d62728"))
@@ -63,7 +69,32 @@ def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None):
     _phases(ax_p, spans)
     ax_a.set_ylabel("amplitude (MV/m)")
     ax_p.set_ylabel("phase (deg)")
-    ax_p.set_xlabel("time in the pulse (µs)")
+    axes[-1].set_xlabel("time in the pulse (µs)")
+    if half_bandwidth is not None:
+        ax_w = axes[2]
+        trace = np.asarray(half_bandwidth, float) / (2 * np.pi)
+        known = np.isfinite(trace)
+        # a running mean over 64 us (NaN-aware) reads at a glance; the raw trace stays behind it
+        width = max(1, int(round(64e-6 * batch.sample_rate_hz)))
+        kernel = np.ones(width)
+        counts = np.convolve(known.astype(float), kernel, mode="same")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            smooth = np.convolve(np.where(known, trace, 0.0), kernel, mode="same") / counts
+        smooth[(counts < width / 2) | ~known] = np.nan
+        ax_w.plot(t_us, trace, color="#1f77b4", lw=0.5, alpha=0.15)
+        ax_w.plot(t_us, smooth, color="#1f77b4", lw=1.8, label="half bandwidth in the pulse (64 µs mean)")
+        if reference_half_bandwidth is not None and np.isfinite(reference_half_bandwidth):
+            ax_w.axhline(reference_half_bandwidth / (2 * np.pi), color="0.3", ls="--", lw=1.0, label="reference")
+        shown = smooth[np.isfinite(smooth)]
+        if shown.size:
+            low, high = np.percentile(shown, [1, 99])
+            if reference_half_bandwidth is not None and np.isfinite(reference_half_bandwidth):
+                low, high = min(low, reference_half_bandwidth / (2 * np.pi)), max(high, reference_half_bandwidth / (2 * np.pi))
+            pad = max(0.25 * (high - low), 0.5)
+            ax_w.set_ylim(low - pad, high + pad)
+        _phases(ax_w, spans)
+        ax_w.set_ylabel("half bandwidth (Hz)")
+        ax_w.legend(loc="lower right", frameon=False)
     ax_a.legend(loc="center right", frameon=False)
     name = batch.cavities[cavity]
     ax_a.set_title(title or f"cavity {name}, pulse {batch.pulse_id[pulse]}")
