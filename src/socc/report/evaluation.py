@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.outputs import save_figure, write_text
-from .figures import LABEL_COLOURS, LABEL_NAMES, _pyplot
+from .figures import LABEL_COLOURS, LABEL_NAMES, _pyplot, running_mean
 
 __all__ = ["write_evaluation_report", "score_table"]
 
@@ -50,11 +50,26 @@ def _first_event(evaluation):
     return None
 
 
+def _trace_detector(evaluation):
+    """A fitted detector whose reference has a drive gain and a half bandwidth (physics first)."""
+    specs = sorted(evaluation.detectors, key=lambda spec: not spec.startswith("physics"))
+    for spec in specs:
+        median = evaluation.detectors[spec].reference_.median
+        if "half_bandwidth" in median and np.all(np.isfinite(median.get("drive_gain", np.nan))):
+            return evaluation.detectors[spec]
+    return None
+
+
 def fig3_quench_pulses(archive, evaluation, path):
-    """Probe amplitude of the nominal pulse before an event and of the pulses leading to breakdown."""
+    """Probe amplitude of the nominal pulse before an event and of the pulses leading to breakdown
+    and, with a physics detector, their half bandwidth within the pulse at the reference's drive
+    gain (:meth:`socc.detect.Detector.traces`, 64 us running mean): where the quench grows."""
     plt = _pyplot()
     event = _first_event(evaluation)
-    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    detector = None if event is None else _trace_detector(evaluation)
+    rows = 1 if detector is None else 2
+    fig, axes = plt.subplots(rows, 1, figsize=(8, 4.5 * rows), sharex=True, constrained_layout=True, squeeze=False)
+    ax = axes[0, 0]
     if event is None:
         ax.text(0.5, 0.5, "no quench event in this archive", ha="center", transform=ax.transAxes)
     else:
@@ -67,14 +82,35 @@ def fig3_quench_pulses(archive, evaluation, path):
         before = max(event["start"] - 1, 0)
         batch = archive.batch(offset + before, offset + before + 1)
         t = batch.time * 1e6
-        ax.plot(t, np.abs(batch.probe[0, c]), "k--", lw=1.2, label=f"nominal (pulse {batch.pulse_id[0]})")
+        width = max(1, int(round(64e-6 * batch.sample_rate_hz)))
+        shown = [(batch, "k", "--", f"nominal (pulse {batch.pulse_id[0]})", 0)]
         for k in pulses:
             b = archive.batch(offset + k, offset + k + 1)
-            ax.plot(t, np.abs(b.probe[0, c]), lw=1.2, color=LABEL_COLOURS[int(label[k])],
-                    label=f"pulse {b.pulse_id[0]}: {LABEL_NAMES[int(label[k])]}")
+            shown.append((b, LABEL_COLOURS[int(label[k])], "-", f"pulse {b.pulse_id[0]}: {LABEL_NAMES[int(label[k])]}",
+                          int(label[k])))
+        soft, peaks = [], []
+        for b, colour, style, name, kind in shown:
+            ax.plot(t, np.abs(b.probe[0, c]), ls=style, lw=1.2, color=colour, label=name)
+            if detector is not None:
+                trace = running_mean(detector.traces(b)[0][0, c] / (2 * np.pi), width)
+                axes[1, 0].plot(t, trace, ls=style, lw=1.4, color=colour)
+                (peaks if kind == 3 else soft).append(trace[np.isfinite(trace)])
         ax.set_title(f"cavity {batch.cavities[c]}: consecutive pulses of a quench (paper Fig. 3)")
         ax.legend(frameon=False, fontsize=8)
-    ax.set_xlabel("time in the pulse (µs)")
+        if detector is not None:
+            ax_w = axes[1, 0]
+            ax_w.axhline(detector.reference_.median["half_bandwidth"][c] / (2 * np.pi), color="0.5", lw=0.8, ls=":")
+            ax_w.set_ylabel("half bandwidth in the pulse (Hz)")
+            values = np.concatenate(soft) if soft else np.array([])
+            if values.size:  # scaled to the pulses before the breakdown; a hard quench runs off the top
+                low, high = np.percentile(values, [0.5, 99.5])
+                pad = max(0.15 * (high - low), 0.5)
+                ax_w.set_ylim(low - pad, high + pad)
+                top = max((float(p.max()) for p in peaks if p.size), default=None)
+                if top is not None and top > high + pad:
+                    ax_w.text(0.99, 0.97, f"hard quench: up to {top:,.0f} Hz", ha="right", va="top",
+                              transform=ax_w.transAxes, fontsize=8, color=LABEL_COLOURS[3])
+    axes[-1, 0].set_xlabel("time in the pulse (µs)")
     ax.set_ylabel("probe amplitude (MV/m)")
     save_figure(fig, path)
     plt.close(fig)

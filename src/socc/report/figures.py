@@ -32,6 +32,19 @@ def _phases(ax, timing_us):
                 color="#555555")
 
 
+def running_mean(trace, width):
+    """NaN-aware running mean of ``trace`` over ``width`` samples (centred); NaN where fewer
+    than half the window's samples are known or the sample itself is not."""
+    trace = np.asarray(trace, float)
+    known = np.isfinite(trace)
+    kernel = np.ones(width)
+    counts = np.convolve(known.astype(float), kernel, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        smooth = np.convolve(np.where(known, trace, 0.0), kernel, mode="same") / counts
+    smooth[(counts < width / 2) | ~known] = np.nan
+    return smooth
+
+
 def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None, half_bandwidth=None,
                  reference_half_bandwidth=None):
     """Probe, forward and reflected amplitude and phase over one pulse.
@@ -73,14 +86,8 @@ def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None, h
     if half_bandwidth is not None:
         ax_w = axes[2]
         trace = np.asarray(half_bandwidth, float) / (2 * np.pi)
-        known = np.isfinite(trace)
-        # a running mean over 64 us (NaN-aware) reads at a glance; the raw trace stays behind it
-        width = max(1, int(round(64e-6 * batch.sample_rate_hz)))
-        kernel = np.ones(width)
-        counts = np.convolve(known.astype(float), kernel, mode="same")
-        with np.errstate(invalid="ignore", divide="ignore"):
-            smooth = np.convolve(np.where(known, trace, 0.0), kernel, mode="same") / counts
-        smooth[(counts < width / 2) | ~known] = np.nan
+        # a running mean over 64 us reads at a glance; the raw trace stays behind it
+        smooth = running_mean(trace, max(1, int(round(64e-6 * batch.sample_rate_hz))))
         ax_w.plot(t_us, trace, color="#1f77b4", lw=0.5, alpha=0.15)
         ax_w.plot(t_us, smooth, color="#1f77b4", lw=1.8, label="half bandwidth in the pulse (64 µs mean)")
         if reference_half_bandwidth is not None and np.isfinite(reference_half_bandwidth):
