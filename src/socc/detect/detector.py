@@ -50,6 +50,7 @@ MIN_SPREAD = {
     "half_bandwidth": TWO_PI * 0.15, "half_bandwidth_late": TWO_PI * 0.15, "half_bandwidth_decay": TWO_PI * 0.15,
     "eigenvalue_real": TWO_PI * 0.05, "eigenvalue_imag": TWO_PI * 0.05, "inverse_loaded_q": 1e-10,
     "half_bandwidth_integral": TWO_PI * 0.02, "intrinsic_half_bandwidth": TWO_PI * 0.05,
+    "half_bandwidth_reference": TWO_PI * 0.15,
     "detuning_step": TWO_PI * 1.0, "glitch": 0.5, "rf_stop": 1.0,
 }
 
@@ -208,7 +209,7 @@ class Detector(Params):
             raise ValueError(f"fit needs at least {count} pulses for the reference, got {batch.n_pulses}")
         reference_batch = batch.select(slice(0, count))
         self.drive_gain_ = None
-        if self.method == "integral":   # the reference's drive gain first: every pulse is judged at it
+        if self.method in ("integral", "physics"):  # the reference's drive gain first: pulses are read at it too
             first = _chunked_features(reference_batch, "physics", self.calibration, cavity=self.cavity)
             gain = np.where(first.status == "ok", first.drive_gain, np.nan)
             with warnings.catch_warnings():
@@ -500,12 +501,13 @@ class Detector(Params):
         score, alarm = self.evaluator_.evaluate(features, residuals)
         fault = name_faults(features, self.reference_, batch.sample_time)
         coupling = np.isin(fault, COUPLING_FAULTS)
-        gain_bound = {"integral": "half_bandwidth_integral", "physics": "intrinsic_half_bandwidth"}.get(features.method)
+        gain_bound = {"integral": ("half_bandwidth_integral",),
+                      "physics": ("intrinsic_half_bandwidth", "half_bandwidth_reference")}.get(features.method)
         if gain_bound is not None and coupling.any() and getattr(self.evaluator_, "name", "") == "threshold":
-            # the integral half bandwidth is read at the reference's drive gain, the intrinsic one
-            # less the pulse's: a named change of the coupling (forward calibration, Qext) moves
-            # them; there the other features decide
-            others = tuple(k for k in features.quench_features() if k != gain_bound)
+            # the integral half bandwidth and the last quarter at the reference's drive gain are
+            # read at that gain, the intrinsic one less the pulse's: a named change of the
+            # coupling (forward calibration, Qext) moves them; there the other features decide
+            others = tuple(k for k in features.quench_features() if k not in gain_bound)
             other_score, other_alarm = self.evaluator_.evaluate(features, residuals, only=others)
             score = np.where(coupling, other_score, score)
             alarm = np.where(coupling, other_alarm, alarm)

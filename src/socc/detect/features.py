@@ -55,6 +55,8 @@ class PulseFeatures:
     glitch: np.ndarray              # largest probe second difference / robust noise
     f0_hz: float = 1.3e9
     half_bandwidth_integral: np.ndarray | None = None   # ``integral``: the energy balance in integral form
+    #: ``physics`` with a reference drive gain: the last quarter of the RF pulse read at it
+    half_bandwidth_reference: np.ndarray | None = None
 
     @property
     def intrinsic_half_bandwidth(self) -> np.ndarray:
@@ -65,9 +67,12 @@ class PulseFeatures:
     def quench_features(self) -> dict:
         """The features whose increase means a quench, per method."""
         if self.method == "physics":
-            return {"half_bandwidth": self.half_bandwidth, "half_bandwidth_late": self.half_bandwidth_late,
-                    "half_bandwidth_decay": self.half_bandwidth_decay, "inverse_loaded_q": 1.0 / self.loaded_q,
-                    "intrinsic_half_bandwidth": self.intrinsic_half_bandwidth}
+            out = {"half_bandwidth": self.half_bandwidth, "half_bandwidth_late": self.half_bandwidth_late,
+                   "half_bandwidth_decay": self.half_bandwidth_decay, "inverse_loaded_q": 1.0 / self.loaded_q,
+                   "intrinsic_half_bandwidth": self.intrinsic_half_bandwidth}
+            if self.half_bandwidth_reference is not None:
+                out["half_bandwidth_reference"] = self.half_bandwidth_reference
+            return out
         if self.method == "loaded-q":
             return {"inverse_loaded_q": 1.0 / self.loaded_q}
         if self.method == "integral":
@@ -158,8 +163,28 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
     batch = _as_complex128(batch)
     scan = scan_pulses(batch.probe, batch.forward)
     if fast and method in ("physics", "loaded-q"):
-        return _fast_features(batch, method, calibration, scan, cavity)
-    return _general_features(batch, method, calibration, scan, cavity)
+        features = _fast_features(batch, method, calibration, scan, cavity)
+    else:
+        features = _general_features(batch, method, calibration, scan, cavity)
+    if method == "physics" and drive_gain is not None:
+        import dataclasses
+
+        late = _late_at_gain(batch, calibration, scan, cavity, drive_gain, features.status == "ok")
+        features = dataclasses.replace(features, half_bandwidth_reference=late)
+    return features
+
+
+def _late_at_gain(batch, calibration, scan, cavity, drive_gain, ok):
+    """The inverse trace's mean over the last quarter of the RF pulse at ``drive_gain`` (the
+    reference's), on the probe with its glitches bridged. Unlike the pulse's own fitted gain, a
+    fixed gain lets no change within the pulse leak into the gain (a Q0 drop from 1300 us on
+    reads in full); in the flattop it is blind to the coupling (docs/methods.md)."""
+    gain = np.broadcast_to(np.asarray(drive_gain, complex), ok.shape)
+    usable = ok & np.isfinite(gain)
+    repaired, _, _ = repair_glitches(batch, int(round(64e-6 / batch.sample_time)), scan)
+    inv = identify(repaired, "inverse", calibration=calibration, drive_gain=np.where(usable, gain, 1.0), fits=False,
+                   scan=scan, cavity=cavity)
+    return np.where(usable, inv.extra["half_bandwidth_late"], np.nan)
 
 
 def _integral_features(batch, calibration, fast, cavity, drive_gain):
