@@ -85,27 +85,25 @@ def test_pulse_figure_shows_the_trace_in_hz_against_the_reference(fitted, tmp_pa
 
 
 @pytest.mark.parametrize("rise_hz, onset", [(5.0, 1300), (2.0, 1000)])
-def test_an_abrupt_q0_drop_within_the_flattop_alarms(fitted, rise_hz, onset):
-    """A zone opening late in the pulse: the pulse's own fitted gain absorbs most of it (these
-    alarmed on neither pulse before the last quarter was also read at the reference's gain)."""
-    detector, _ = fitted
+def test_an_abrupt_q0_drop_within_the_flattop_alarms_with_the_late_quarter_at_the_reference_gain(rise_hz, onset):
+    """A zone opening late in the pulse: the pulse's own fitted gain absorbs most of it, so the
+    default detector misses it (a known limit, docs/methods.md); the option reads it in full."""
     rng = np.random.default_rng(9)
+    reference = _batch(W12, rng, 30)
+    default = Detector(reference_pulses=30, calibration=False).fit(reference)
+    late = Detector(reference_pulses=30, calibration=False, late_at_reference_gain=True).fit(reference)
     w12 = np.full((2, 2, 1820), W12)
     w12[..., onset:STOP] += 2 * np.pi * rise_hz
     pulses = _batch(w12, rng, 2).replace(pulse_id=np.array([100, 101]))
-    decisions = detector.decide(pulses)
-    assert decisions.alarm.all()
-    own_only = detector.evaluator_.evaluate(
-        *_features_and_residuals(detector, pulses), only=("half_bandwidth", "half_bandwidth_late",
-                                                          "half_bandwidth_decay", "inverse_loaded_q",
-                                                          "intrinsic_half_bandwidth"))[1]
-    assert not own_only.any()
-    nominal = detector.decide(_batch(W12, rng, 4).replace(pulse_id=np.arange(200, 204)))
-    assert not nominal.alarm.any()
+    assert late.decide(pulses).alarm.all()
+    assert not default.decide(pulses).alarm.any()
+    nominal = _batch(W12, rng, 4).replace(pulse_id=np.arange(200, 204))
+    assert not late.decide(nominal).alarm.any()
+    assert late.decide(nominal).score.max() < 8
 
 
-def _features_and_residuals(detector, pulses):
-    from socc.detect.features import pulse_features
-
-    features = pulse_features(pulses, "physics", calibration=False, drive_gain=detector.drive_gain_)
-    return features, detector._residuals(features)
+def test_late_at_reference_gain_is_for_the_physics_method_only():
+    with pytest.raises(ValueError, match="physics"):
+        Detector("loaded-q", late_at_reference_gain=True).fit(_batch(W12, np.random.default_rng(1), 50))
+    with pytest.raises(ValueError, match="True or False"):
+        Detector(late_at_reference_gain="yes").fit(_batch(W12, np.random.default_rng(1), 50))

@@ -130,6 +130,14 @@ class Detector(Params):
     cavity : CavityParameters, optional
         The cavity type (R/Q, active length) that turns a recorded beam current into the beam's
         term of the energy balance (default TESLA). Only used for batches with ``beam_current``.
+    late_at_reference_gain : bool
+        ``physics`` only: also judge the last quarter of the RF pulse read at the reference's
+        drive gain (``half_bandwidth_reference``, the gain learnt in ``fit`` and held). It sees
+        an abrupt Q0 drop late in the pulse that the pulse's own fitted gain absorbs (+5 Hz from
+        1300 us: alarmed, not without it). Off by default: on a one-klystron station whose
+        couplers drift, a neighbour's hard quench shakes the drive and the held gain, off by the
+        drift, turns that into false alarms (22 in 55,949 on ``bench_beam.py``'s coupler archive,
+        against 0). docs/methods.md.
 
     Notes
     -----
@@ -143,7 +151,7 @@ class Detector(Params):
 
     def __init__(self, method="physics", evaluator=None, *, reference_pulses=50, discriminate=False,
                  calibration="auto", evaluator_options=None, rng=None, memory_pulses=600, accept_sigmas=3.0,
-                 guard_pulses=50, cavity=None):
+                 guard_pulses=50, cavity=None, late_at_reference_gain=False):
         self.method = method
         self.evaluator = evaluator
         self.reference_pulses = reference_pulses
@@ -155,6 +163,7 @@ class Detector(Params):
         self.accept_sigmas = accept_sigmas
         self.guard_pulses = guard_pulses
         self.cavity = cavity
+        self.late_at_reference_gain = late_at_reference_gain
 
     def _validate(self):
         if self.method not in METHODS:
@@ -162,8 +171,11 @@ class Detector(Params):
         count = self.reference_pulses
         if isinstance(count, (bool, np.bool_)) or not isinstance(count, (int, np.integer)) or count < 5:
             raise ValueError(f"reference_pulses must be an integer >= 5, got {count!r}")
-        if not isinstance(self.discriminate, (bool, np.bool_)):
-            raise ValueError(f"discriminate must be True or False, got {self.discriminate!r}")
+        for flag in ("discriminate", "late_at_reference_gain"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise ValueError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
+        if self.late_at_reference_gain and self.method != "physics":
+            raise ValueError(f"late_at_reference_gain applies to the physics method, not {self.method!r}")
         if not (self.calibration == "auto" or isinstance(self.calibration, (bool, np.bool_))):
             raise ValueError(f"calibration must be 'auto', True or False, got {self.calibration!r}")
         if self.rng is not None and not isinstance(self.rng, np.random.Generator):
@@ -209,7 +221,7 @@ class Detector(Params):
             raise ValueError(f"fit needs at least {count} pulses for the reference, got {batch.n_pulses}")
         reference_batch = batch.select(slice(0, count))
         self.drive_gain_ = None
-        if self.method in ("integral", "physics"):  # the reference's drive gain first: pulses are read at it too
+        if self.method == "integral" or self.late_at_reference_gain:  # the reference's drive gain first
             first = _chunked_features(reference_batch, "physics", self.calibration, cavity=self.cavity)
             gain = np.where(first.status == "ok", first.drive_gain, np.nan)
             with warnings.catch_warnings():

@@ -7,7 +7,10 @@ One call computes, for every (pulse, cavity), what each detection method needs:
   it), cleaned of outlier samples (a probe glitch), and its ``|V|^2``-weighted means over the
   RF pulse, over its last quarter (where a quench grows) and over the first 150 us of the
   decay (where a normal-conducting zone lingers), plus the decay fit of the loaded Q and the
-  intrinsic half bandwidth ``w12 - |g|/2 = w0/(2 Q0)`` (blind to the coupling). None of
+  intrinsic half bandwidth ``w12 - |g|/2 = w0/(2 Q0)`` (blind to the coupling); given the
+  reference's drive gain (``drive_gain``, as a detector with ``late_at_reference_gain`` passes
+  it), also the last quarter of the RF pulse read at that gain, which no change within the
+  pulse can leak into. None of
   them depends on the detuning; the physics detector therefore sees at least what the loaded-Q
   detector sees, and the in-pulse growth before it.
 * ``subspace`` / ``greybox``: the eigenvalue ``lambda_1`` of the identified model (eq. 6).
@@ -152,6 +155,8 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
     cavity), and names them (``glitch``). The batch's beam current, if it has one, is a known
     input of every method (``cavity``, the cavity type's R/Q and length, default TESLA).
 
+    ``physics`` with ``drive_gain`` (one complex gain per cavity, the reference's): also
+    ``half_bandwidth_reference``, the inverse trace's last quarter read at it.
     ``integral``: the physics features, with the in-pulse half bandwidth and the eigenvalue from
     :func:`socc.sysid.integral_fit` at ``drive_gain`` (one complex gain per cavity, the nominal
     reference's; each pulse's own physics gain when None, as in a detector's first pass).
