@@ -57,3 +57,20 @@ def test_relearn_takes_the_next_pulses_of_the_named_cavities(ramp, fitted):
     assert detector.relearning_[1] is None  # done: the new reference is in place
     with pytest.raises(ValueError, match="unknown cavity"):
         detector.relearn(["C9.M9"])
+
+
+def test_the_late_quarter_is_read_at_the_followed_gain_alike_in_chunks_and_pulse_by_pulse(ramp):
+    batch, _ = ramp
+    fitted = Detector(late_at_reference_gain=True).fit(batch)
+    part = batch.select(slice(50, 130))
+    whole = copy.deepcopy(fitted)
+    decisions = whole.update(part)
+    single = copy.deepcopy(fitted)
+    one_by_one = [single.update(part.select(p)) for p in range(part.n_pulses)]
+    assert np.array_equal(decisions.alarm, np.concatenate([d.alarm for d in one_by_one]))
+    assert np.allclose(decisions.score, np.concatenate([d.score for d in one_by_one]), rtol=1e-12, atol=0)
+    # the reference's drive gain has moved from the one learnt in fit, and the reading with it
+    moved = whole.reference_.median["drive_gain"] - whole.drive_gain_
+    assert np.all(np.abs(moved) > 0)
+    assert np.allclose(whole.reference_.median["half_bandwidth_reference"],
+                       single.reference_.median["half_bandwidth_reference"], rtol=1e-12)

@@ -107,3 +107,38 @@ def test_late_at_reference_gain_is_for_the_physics_method_only():
         Detector("loaded-q", late_at_reference_gain=True).fit(_batch(W12, np.random.default_rng(1), 50))
     with pytest.raises(ValueError, match="True or False"):
         Detector(late_at_reference_gain="yes").fit(_batch(W12, np.random.default_rng(1), 50))
+
+
+def test_the_slope_reads_the_late_quarter_at_another_gain(fitted):
+    from socc.detect.features import pulse_features
+
+    detector, quenching = fitted
+    g0 = detector.reference_.median["drive_gain"]
+    g1 = g0 * 1.05 * np.exp(0.02j)
+    at_g0 = pulse_features(quenching, "physics", calibration=False, drive_gain=g0)
+    at_g1 = pulse_features(quenching, "physics", calibration=False, drive_gain=g1)
+    read = at_g0.half_bandwidth_reference + np.real((g1 - g0) * at_g0.half_bandwidth_reference_slope)
+    # linear in the gain but for the pole's (lambda Ts)^2 / 12 term
+    np.testing.assert_allclose(read, at_g1.half_bandwidth_reference, rtol=1e-6)
+    assert np.all(np.abs(at_g1.half_bandwidth_reference - at_g0.half_bandwidth_reference) > 2 * np.pi * 1.0)
+
+
+def _moved_batch(rng, n_pulses, first_id, ext):
+    forward = _forward(n_pulses)
+    probe = simulate_cavity(forward, W12 + (ext - EXT), 2 * np.pi * 20.0, ext, TS)
+    probe = probe + 2e-3 * (rng.standard_normal(probe.shape) + 1j * rng.standard_normal(probe.shape))
+    return PulseBatch(forward, probe, sample_rate_hz=1 / TS, pulse_id=first_id + np.arange(n_pulses))
+
+
+def test_after_a_logged_coupler_move_the_late_quarter_is_learnt_again_at_the_new_gain():
+    rng = np.random.default_rng(11)
+    detector = Detector(reference_pulses=30, calibration=False, late_at_reference_gain=True)
+    detector.fit(_moved_batch(rng, 30, 0, EXT))
+    moved = _moved_batch(rng, 140, 30, 1.05 * EXT)          # Qext 5 % down from pulse 30 on, logged
+    decisions = detector.update(moved, events=[(30, name, "qext-move") for name in moved.cavities])
+    assert not decisions.alarm.any()
+    assert all(rows is None for rows in detector.relearning_)   # learnt again ...
+    gain = detector.reference_.median["drive_gain"]
+    np.testing.assert_allclose(np.abs(gain), 2 * 1.05 * EXT, rtol=0.01)   # ... at the new coupling
+    later = detector.update(_moved_batch(rng, 20, 170, 1.05 * EXT))
+    assert not later.alarm.any() and later.score.max() < 8

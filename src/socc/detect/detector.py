@@ -382,8 +382,23 @@ class Detector(Params):
                           keep_traces=True, fits=False, cavity=self.cavity)
         return result.extra["half_bandwidth_trace"], result.extra["detuning_trace"]
 
+    def _at_followed_gain(self, features):
+        """``half_bandwidth_reference`` read at the drive gain the reference has reached (its
+        median follows the accepted pulses) instead of the one learnt in ``fit``: a pulse is read
+        at the gain of its moment, so a drifting coupling leaves no offset, and an archive and a
+        stream, judged pulse after pulse, read alike."""
+        value, slope = features.half_bandwidth_reference, features.half_bandwidth_reference_slope
+        learnt = getattr(self, "drive_gain_", None)
+        if value is None or slope is None or learnt is None:
+            return features
+        import dataclasses
+
+        now = np.asarray(self.reference_.median.get("drive_gain", learnt), complex)
+        return dataclasses.replace(features, half_bandwidth_reference=value + np.real((now - learnt) * slope))
+
     def _stream(self, batch, features, p):
-        one = _take(features, p)
+        raw = _take(features, p)
+        one = self._at_followed_gain(raw)
         decisions = self._judge(batch.select(p), one)
         status, alarm = decisions.status[0], decisions.alarm[0]
         values = self._feature_dict(one)
@@ -403,7 +418,10 @@ class Detector(Params):
                 if settling[c] > 0:
                     settling[c] -= 1
                 elif ok[c] and not alarm[c]:   # a pulse that alarms is not learnt from
-                    self.relearning_[c].append({name: v[0, c] for name, v in values.items()})
+                    row = {name: v[0, c] for name, v in values.items()}
+                    if raw.half_bandwidth_reference_slope is not None:  # to be read at the new gain
+                        row[_LEARNT_GAIN] = (raw.half_bandwidth_reference[0, c], raw.half_bandwidth_reference_slope[0, c])
+                    self.relearning_[c].append(row)
                     if len(self.relearning_[c]) >= self.reference_pulses:
                         self._refit(c)
                 status[c] = "reference" if ok[c] and not alarm[c] else status[c]
@@ -473,8 +491,14 @@ class Detector(Params):
 
     def _refit(self, c):
         rows = self.relearning_[c]
-        for name in self.reference_.median:
-            column = np.array([row[name] for row in rows])
+        # the drive gain first: the last quarter at the reference's gain is learnt read at the new one
+        for name in sorted(self.reference_.median, key=lambda n: n == "half_bandwidth_reference"):
+            if name == "half_bandwidth_reference" and _LEARNT_GAIN in rows[0]:
+                now, learnt = self.reference_.median["drive_gain"][c], self.drive_gain_[c]
+                column = np.array([value + np.real((now - learnt) * slope) for value, slope in
+                                   (row[_LEARNT_GAIN] for row in rows)])
+            else:
+                column = np.array([row[name] for row in rows])
             fresh = NominalReference.learn({name: column[:, None]}, np.ones((len(rows), 1), bool), MIN_SPREAD)
             self.reference_.median[name][c] = fresh.median[name][0]
             self.reference_.spread[name][c] = fresh.spread[name][0]
@@ -505,8 +529,9 @@ class Detector(Params):
             raise NotFittedError("this Detector is not fitted; call fit(batch) with the reference pulses first")
 
     def _decide(self, batch):
-        return self._judge(batch, pulse_features(batch, self.method, calibration=self.calibration, cavity=self.cavity,
-                                                 drive_gain=getattr(self, "drive_gain_", None)))
+        return self._judge(batch, self._at_followed_gain(pulse_features(
+            batch, self.method, calibration=self.calibration, cavity=self.cavity,
+            drive_gain=getattr(self, "drive_gain_", None))))
 
     def _judge(self, batch, features):
         residuals = self._residuals(features)
@@ -557,6 +582,10 @@ def _chunked_features(batch, method, calibration, chunk=32, cavity=None, drive_g
     fields = {name: None if getattr(parts[0], name) is None else np.concatenate([getattr(p, name) for p in parts])
               for name in PulseFeatures.__dataclass_fields__ if name not in ("method", "f0_hz")}
     return PulseFeatures(method=method, f0_hz=parts[0].f0_hz, **fields)
+
+
+#: a re-learning row's last quarter at the gain learnt in fit and its slope (late_at_reference_gain)
+_LEARNT_GAIN = "_late_at_learnt_gain"
 
 
 def _take(features, p):

@@ -58,8 +58,10 @@ class PulseFeatures:
     glitch: np.ndarray              # largest probe second difference / robust noise
     f0_hz: float = 1.3e9
     half_bandwidth_integral: np.ndarray | None = None   # ``integral``: the energy balance in integral form
-    #: ``physics`` with a reference drive gain: the last quarter of the RF pulse read at it
+    #: ``physics`` with a reference drive gain ``g0``: the last quarter of the RF pulse read at it,
+    #: and its slope ``S`` (complex): read at a gain ``g`` it is ``value + Re((g - g0) S)``
     half_bandwidth_reference: np.ndarray | None = None
+    half_bandwidth_reference_slope: np.ndarray | None = None
 
     @property
     def intrinsic_half_bandwidth(self) -> np.ndarray:
@@ -174,22 +176,28 @@ def pulse_features(batch: PulseBatch, method: str = "physics", *, calibration="a
     if method == "physics" and drive_gain is not None:
         import dataclasses
 
-        late = _late_at_gain(batch, calibration, scan, cavity, drive_gain, features.status == "ok")
-        features = dataclasses.replace(features, half_bandwidth_reference=late)
+        late, slope = _late_at_gain(batch, calibration, scan, cavity, drive_gain, features.status == "ok")
+        features = dataclasses.replace(features, half_bandwidth_reference=late, half_bandwidth_reference_slope=slope)
     return features
 
 
 def _late_at_gain(batch, calibration, scan, cavity, drive_gain, ok):
     """The inverse trace's mean over the last quarter of the RF pulse at ``drive_gain`` (the
-    reference's), on the probe with its glitches bridged. Unlike the pulse's own fitted gain, a
-    fixed gain lets no change within the pulse leak into the gain (a Q0 drop from 1300 us on
-    reads in full); in the flattop it is blind to the coupling (docs/methods.md)."""
+    reference's), on the probe with its glitches bridged, and its slope in the gain. Unlike the
+    pulse's own fitted gain, a given gain lets no change within the pulse leak into the gain (a
+    Q0 drop from 1300 us on reads in full); in the flattop it is blind to the coupling
+    (docs/methods.md). The trace is linear in the gain (``lambda = (D - g F) / V``, to
+    ``(lambda Ts)^2 / 12``), so two more readings, at ``g0 + d`` and ``g0 + j d``, give the
+    slope ``S`` with which a detector reads the pulse at the gain its reference has reached."""
     gain = np.broadcast_to(np.asarray(drive_gain, complex), ok.shape)
     usable = ok & np.isfinite(gain)
+    g0 = np.where(usable, gain, 1.0)
+    step = 1e-3 * np.abs(g0)
     repaired, _, _ = repair_glitches(batch, int(round(64e-6 / batch.sample_time)), scan)
-    inv = identify(repaired, "inverse", calibration=calibration, drive_gain=np.where(usable, gain, 1.0), fits=False,
-                   scan=scan, cavity=cavity)
-    return np.where(usable, inv.extra["half_bandwidth_late"], np.nan)
+    late = [identify(repaired, "inverse", calibration=calibration, drive_gain=g, fits=False, scan=scan,
+                     cavity=cavity).extra["half_bandwidth_late"] for g in (g0, g0 + step, g0 + 1j * step)]
+    slope = ((late[1] - late[0]) - 1j * (late[2] - late[0])) / step
+    return np.where(usable, late[0], np.nan), np.where(usable, slope, np.nan + 0j)
 
 
 def _integral_features(batch, calibration, fast, cavity, drive_gain):
