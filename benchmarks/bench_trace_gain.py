@@ -96,10 +96,10 @@ def abrupt_onsets():
         names = sorted(set(before.fault.ravel()) - {""})
         out.append(f"| {rise} Hz | {onset} us | {int(before.alarm.sum())} / {before.alarm.size} | "
                    f"{int(after.alarm.sum())} / {after.alarm.size} | {', '.join(names) or '-'} |")
-    out += ["", "The option is off by default: on the coupler archive of `bench_beam.py` (one klystron, Qext "
-                "drifting, events given) it raised 22 false alarms in 55,949 nominal cavity-pulses (the default: 0), "
-                "all on pulses where a neighbour quenched hard: the loop shakes the drive, and the held gain, off by "
-                "the drift, turns that into a rise. A gain that follows the reference would not; not built."]
+    out += ["", "With the gain held at the one learnt in `fit`, the option raised 22 false alarms in 55,949 nominal "
+                "cavity-pulses on the coupler archive of `bench_beam.py` (one klystron, Qext drifting, events given; the "
+                "default: 0), all beside a neighbour's hard quench; read at the gain the reference has reached, as it is "
+                "now, 0 (docs/methods.md). It stays an option until `bench_beam.py` has run with it."]
     return out
 
 

@@ -132,12 +132,11 @@ class Detector(Params):
         term of the energy balance (default TESLA). Only used for batches with ``beam_current``.
     late_at_reference_gain : bool
         ``physics`` only: also judge the last quarter of the RF pulse read at the reference's
-        drive gain (``half_bandwidth_reference``, the gain learnt in ``fit`` and held). It sees
-        an abrupt Q0 drop late in the pulse that the pulse's own fitted gain absorbs (+5 Hz from
-        1300 us: alarmed, not without it). Off by default: on a one-klystron station whose
-        couplers drift, a neighbour's hard quench shakes the drive and the held gain, off by the
-        drift, turns that into false alarms (22 in 55,949 on ``bench_beam.py``'s coupler archive,
-        against 0). docs/methods.md.
+        drive gain (``half_bandwidth_reference``; read at the gain the reference has reached
+        when the pulse is judged). It sees an abrupt Q0 drop late in the pulse that the pulse's
+        own fitted gain absorbs (+5 Hz from 1300 us: alarmed, not without it). Off by default
+        until the beam benchmark has run with it; it costs some 3x the detection time
+        (docs/methods.md).
 
     Notes
     -----
