@@ -234,6 +234,11 @@ class Detector(Params):
             bad = [batch.cavities[i] for i in short]
             raise ValueError(f"fewer than 5 usable reference pulses for cavities {bad} (RF off or invalid)")
         self.reference_ = NominalReference.learn(self._feature_dict(features), valid, MIN_SPREAD)
+        if features.half_bandwidth_reference_slope is not None:  # learnt as it will be read: at the reference's gain
+            read = self._at_followed_gain(features).half_bandwidth_reference
+            fresh = NominalReference.learn({"half_bandwidth_reference": read}, valid, MIN_SPREAD)
+            self.reference_.median["half_bandwidth_reference"] = fresh.median["half_bandwidth_reference"]
+            self.reference_.spread["half_bandwidth_reference"] = fresh.spread["half_bandwidth_reference"]
         self.sample_time_ = batch.sample_time
         self.sample_rate_hz_ = batch.sample_rate_hz
         self.n_samples_ = batch.n_samples
