@@ -10,6 +10,7 @@ method and the identified eigenvalue for ``subspace``/``greybox``.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import warnings
@@ -395,8 +396,6 @@ class Detector(Params):
         learnt = getattr(self, "drive_gain_", None)
         if value is None or slope is None or learnt is None:
             return features
-        import dataclasses
-
         now = np.asarray(self.reference_.median.get("drive_gain", learnt), complex)
         return dataclasses.replace(features, half_bandwidth_reference=value + np.real((now - learnt) * slope))
 

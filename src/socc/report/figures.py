@@ -86,6 +86,8 @@ def pulse_figure(batch, pulse=0, cavity=0, timing=None, path=None, title=None, h
     if half_bandwidth is not None:
         ax_w = axes[2]
         trace = np.asarray(half_bandwidth, float) / (2 * np.pi)
+        if trace.shape != t_us.shape:
+            raise ValueError(f"half_bandwidth has shape {trace.shape}; expected one value per sample, {t_us.shape}")
         # a running mean over 64 us reads at a glance; the raw trace stays behind it
         smooth = running_mean(trace, max(1, int(round(64e-6 * batch.sample_rate_hz))))
         ax_w.plot(t_us, trace, color="#1f77b4", lw=0.5, alpha=0.15)

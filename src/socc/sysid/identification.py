@@ -218,8 +218,11 @@ def identify(batch: PulseBatch, method: str = "physics", *, calibration="auto", 
         extra["calibration"] = cal
     current, beam_h = _beam_inputs(batch, probe, cavity)
     if method in ("physics", "inverse", "greybox"):
-        fit = physics_fit(probe, forward, ts, window=window, beam=current, beam_gain=beam_h)
-        w12, dw, gain = fit["half_bandwidth"], fit["detuning"], fit["drive_gain"]
+        if method == "inverse" and drive_gain is not None:  # the gain is given: no fit needed for it
+            w12 = dw = gain = None
+        else:
+            fit = physics_fit(probe, forward, ts, window=window, beam=current, beam_gain=beam_h)
+            w12, dw, gain = fit["half_bandwidth"], fit["detuning"], fit["drive_gain"]
         if method == "greybox":
             w12, dw, gain = _greybox(probe, forward, ts, w12, dw, gain, ok, start, decimation)
         if method == "inverse":
